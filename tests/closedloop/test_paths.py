@@ -147,3 +147,41 @@ def test_junction_crossings_follow_crossing_lines(four_way):
         assert cross not in refs[on[-1] + 1:]  # and does not turn straight back
     steps = np.linalg.norm(np.diff(_path(sim, a), axis=0), axis=1)
     assert steps.max() <= sim.params.junction_entry_radius + 1e-9
+
+
+def test_a_mid_block_crossing_is_annotated_until_the_walker_is_off_the_road(straight):
+    one = {"num_cars": 0, "num_bikes": 0, "num_peds": 1}
+    sim = Simulator.empty(straight, load_sim_params({**one, "cross_probability": 1.0}), seed=0,
+                          ego_policy="constant_velocity")
+    place_ego(sim, "east_1", 160.0, 0.0)  # parked 40 m away: the walker stays in the world
+    pts = straight.walk_line(0)
+    k = int(np.argmin(np.hypot(pts[:-1, 0] - 200.0, pts[:-1, 1] + 12.0)))  # south sidewalk, mid-road
+    aid = place_agent(sim, "pedestrian", 0, k, direction=1)
+
+    def crossing() -> np.ndarray | None:
+        fr = sim.frame()
+        r = np.flatnonzero(fr.agent_id == aid)
+        return None if not r.size else (fr.crossing[r[0]], fr.x[r[0]], fr.y[r[0]])
+
+    seg, _, _ = crossing()
+    np.testing.assert_array_equal(seg[:2], pts[k])  # leaves from where it decided to cross
+    assert seg[3] == pytest.approx(12.0, abs=0.05)  # for the facing sidewalk
+    assert np.isnan(sim.frame().crossing[0]).all()  # the ego is on no crossing
+    # Resumed without further crossings, so that the annotation must end once it is over.
+    sim = Simulator.from_state(straight, load_sim_params({**one, "cross_probability": 0.0}),
+                               sim.snapshot("x", 0))
+    np.testing.assert_array_equal(crossing()[0], seg)  # the state carries it
+    on_road, ended = 0, None
+    for t in range(60 * 30):
+        sim.step(1)
+        seg_t, x, y = crossing()
+        if np.isnan(seg_t).all():
+            ended = ended or (t, y)
+            continue
+        assert ended is None  # once over, it stays over
+        on_road += abs(y) < 10.5
+        a, b = seg_t[:2], seg_t[2:]
+        u = np.clip(np.dot([x, y] - a, b - a) / np.dot(b - a, b - a), 0.0, 1.0)
+        assert np.hypot(*([x, y] - a - u * (b - a))) < 1.0  # it walks the segment it is annotated with
+    assert on_road > 20 * 30  # 21 m of road at ~1 m/s, annotated all the way
+    assert ended is not None and ended[1] > 10.5  # ended on the far side, off the road

@@ -60,42 +60,34 @@ def test_the_lane_edge_holds_a_car_pushed_toward_the_sidewalk(straight):
     assert y.min() > -10.5 + 0.6  # the road edge is at y = -10.5; the car (half width ~1 m) stays on it
 
 
-def _pedestrian_space(graph) -> shapely.Geometry:
-    """Where a walker may be with ped_crossing=anywhere: sidewalk, crossings and the road closed by
-    1.5 m (the road plus the medians and islands under 3 m wide, which have no sidewalk)."""
-    closing = shapely.buffer(shapely.buffer(graph.drivable, 1.5, quad_segs=4), -1.5, quad_segs=4)
-    region = shapely.buffer(shapely.union_all([graph.sidewalk, graph.crossing, closing]), 0.5)
-    shapely.prepare(region)
-    return region
-
-
 @pytest.mark.parametrize("ped_crossing", ["anywhere", "junctions"])
 def test_nobody_goes_off_road_in_a_minute(four_way, ped_crossing):
-    """Off-road (our definition, margin 0.5 m): a car, bike or the ego whose centre is more than
-    0.5 m outside the drivable area; a pedestrian more than 0.5 m outside the pedestrian space
-    (`_pedestrian_space` with mid-block crossings; sidewalk and crossings only with ped_crossing=junctions)."""
+    """Off-road by the issue's definition (margin 0.5 m): a car, bike or the ego whose centre is more
+    than 0.5 m outside the drivable area; a pedestrian more than 0.5 m outside sidewalk and
+    crossings, where the crossing of a walker on a mid-block crossing (ped_crossing=anywhere) is its
+    4 m corridor (`WorldFrame.crossing`)."""
     p = load_sim_params({"ped_crossing": ped_crossing})
     sim = Simulator(four_way, p, seed=0)
-    walk = _pedestrian_space(four_way) if ped_crossing == "anywhere" else None
-    peds_on_road = 0
+    midblock = 0
     for _ in range(60 * 30):
         sim.step(1)
         fr = sim.frame()
         xy = np.stack([fr.x, fr.y], axis=1)
-        codes = place_codes(four_way, fr.object_type, xy)
+        codes = place_codes(four_way, fr.object_type, xy, crossing=fr.crossing)
         ped = fr.object_type == ObjectType.PEDESTRIAN
         assert np.all(codes[~ped] == Place.OWN), fr.agent_id[~ped][codes[~ped] != Place.OWN]
-        if walk is None:
-            assert np.all(codes[ped] == Place.OWN), fr.agent_id[ped][codes[ped] != Place.OWN]
-        else:
-            assert shapely.intersects_xy(walk, xy[ped, 0], xy[ped, 1]).all()
-            peds_on_road += int((codes[ped] == Place.OTHER).sum())
+        assert np.isnan(fr.crossing[~ped]).all()
+        ok = (codes[ped] == Place.OWN) | (codes[ped] == Place.MIDBLOCK)
+        assert ok.all(), (fr.agent_id[ped][~ok], xy[ped][~ok], fr.crossing[ped][~ok])
+        midblock += int((codes[ped] == Place.MIDBLOCK).sum())
     stats = sim.stats
     assert 0 < stats["max_draws_per_step"] < p.uniforms_per_step  # the uniform pool never wraps
     vehicles = stats["spawned_cars"] + stats["spawned_bikes"]
     assert stats["removed_offroad"] <= 0.02 * vehicles  # the release's safety net, seldom needed
-    if walk is not None:
-        assert peds_on_road > 0  # mid-block crossings do happen
+    if ped_crossing == "anywhere":
+        assert midblock > 0  # mid-block crossings do happen
+    else:
+        assert midblock == 0
 
 
 def _frame_bytes(fr: WorldFrame) -> bytes:

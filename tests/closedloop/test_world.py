@@ -96,3 +96,23 @@ def test_the_future_does_not_depend_on_what_is_not_live(four_way, sim_params):
     assert (live & (w.ii[I_KIND] != kind)).sum() >= 5  # slots did change kind
     assert (live[1:] & (w.ii[I_KIND, 1:] != KIND_PED) & (kind[1:] == KIND_PED)).any()
     assert not (w.ii[I_PED_DIR, live & (w.ii[I_KIND] != KIND_PED)]).any()  # no walker's direction left behind
+
+
+def test_a_version_1_state_resumes_with_no_crossing_pending(four_way, sim_params):
+    import dataclasses
+    import json
+
+    from wm_bench.closedloop.world import I_CROSS, NI_V1, _pack, _unpack
+
+    sim = Simulator(four_way, sim_params, seed=3)
+    sim.step(30 * 40)  # long enough for walkers to be on mid-block crossings
+    state = sim.snapshot("v1", 0)
+    extra = json.loads(state.extra)
+    assert _unpack(extra["ii"])[I_CROSS].any()
+    extra.update(version=1, ii=_pack(_unpack(extra["ii"])[:NI_V1]))
+    old = Simulator.from_state(four_way, sim_params, dataclasses.replace(state, extra=json.dumps(extra)))
+    assert not old.world.ii[I_CROSS].any() and np.isnan(old.frame().crossing).all()
+    now = Simulator.from_state(four_way, sim_params, state)
+    np.testing.assert_array_equal(old.frame().x, now.frame().x)
+    with pytest.raises(Exception, match="version 1 or 2"):
+        Simulator.from_state(four_way, sim_params, dataclasses.replace(state, extra=json.dumps({**extra, "version": 9})))

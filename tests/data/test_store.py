@@ -196,3 +196,41 @@ def test_empty_shard_is_a_shard(tmp_path):
     store = ScenarioStore(tmp_path / "s")
     assert store.shard_names() == ["empty", "full"] and store.scenario_ids() == ["a"]
     assert store.verify() == []
+
+
+def _with_crossing(s, seed: int = 0):
+    """`s` with a mid-block crossing on its pedestrian (track 1) over part of its valid frames."""
+    import dataclasses
+
+    crossing = np.full(s.valid.shape + (4,), np.nan)
+    frames = np.flatnonzero(s.valid[1])[:12]
+    crossing[1, frames] = np.random.default_rng(seed).normal(size=4) * 100.0
+    return dataclasses.replace(s, crossing=crossing)
+
+
+def test_crossing_annotation_round_trips_and_old_shards_read_without_it(tmp_path):
+    w = StoreWriter(tmp_path / "store")
+    annotated = [_with_crossing(make_scenario(f"c{i}", seed=i), i) for i in range(2)]
+    plain = [make_scenario(f"p{i}", seed=i) for i in range(2)]
+    w.write_shard("annotated", annotated)
+    w.write_shard("plain", plain)
+    assert "cross_x0" not in pq.read_schema(tmp_path / "store/shards/plain/tracks.parquet").names
+    store = ScenarioStore(tmp_path / "store")
+    for s in annotated + plain:
+        back = store.load(s.scenario_id)
+        assert scenario_diff(s, back) is None, scenario_diff(s, back)
+    assert store.load("p0").crossing is None
+    assert np.isfinite(store.load("c0").crossing).all(-1).sum() == 12
+
+
+def test_crossing_annotation_is_checked(tmp_path):
+    s = make_scenario("c", seed=0)
+    with pytest.raises(ValidationError, match="crossing"):
+        _with_crossing(s).__class__(**{**_with_crossing(s).__dict__, "crossing": np.zeros((1, 1, 4))})
+    bad = _with_crossing(s).crossing.copy()
+    bad[1, np.flatnonzero(~s.valid[1])[0]] = 1.0  # a crossing at a frame where the track is absent
+    with pytest.raises(ValidationError, match="invalid-frame"):
+        s.__class__(**{**s.__dict__, "crossing": bad})
+    with pytest.raises(ValidationError, match="all scenarios of a shard annotated"):
+        StoreWriter(tmp_path / "store").write_shard("mixed", [_with_crossing(s), make_scenario("d", seed=1)])
+    assert not (tmp_path / "store" / "shards" / "mixed").exists()

@@ -199,3 +199,27 @@ def test_av2_sample_against_pandas(realdata, tmp_path):
         assert off["offroad_frame_rate"] == pytest.approx(
             off["offroad_other_area_frame_rate"] + off["offroad_nowhere_frame_rate"])
     assert types["static"]["offroad"] is None and types["static"]["exo_collision_agent_rate"] is None
+
+
+def test_a_walker_on_its_mid_block_crossing_is_not_off_road(tmp_path):
+    import dataclasses
+
+    scene = [dict(type=V, x0=10, y0=-1.75, vx=8, vy=0, cat=Category.EGO),
+             dict(type=P, x0=200, y0=-3.0, vx=0, vy=1.2),  # on its crossing
+             dict(type=P, x0=230, y0=-3.0, vx=0, vy=1.2),  # on the road 30 m from its crossing
+             dict(type=P, x0=100, y0=12.0, vx=1.2, vy=0)]  # on the sidewalk, on no crossing
+    s = _make("x", "builtin_straight", scene)
+    crossing = np.full((4, T, 4), np.nan)
+    crossing[1:3] = [200.0, -12.0, 200.0, 12.0]
+    w = StoreWriter(tmp_path / "s")
+    w.write_map(builtin_map("builtin_straight"))
+    w.write_shard("a", [dataclasses.replace(s, crossing=crossing)])
+    w.write_shard("b", [dataclasses.replace(s, scenario_id="y")])  # the same without the annotation
+    d = dataset_stats(ScenarioStore(tmp_path / "s"), progress=False)
+    assert d["overall"]["crossing_annotated_scenarios"] == 1
+    ped = d["overall"]["types"]["pedestrian"]["offroad"]
+    assert ped["agent_frames"] == 6 * T
+    # Annotated: only the stray walker is off-road; unannotated: both walkers on the road are.
+    assert ped["offroad_frame_rate"] == pytest.approx(3 / 6) and ped["offroad_agent_rate"] == pytest.approx(3 / 6)
+    assert ped["midblock_frame_rate"] == pytest.approx(1 / 6) and ped["midblock_agent_rate"] == pytest.approx(1 / 6)
+    assert d["overall"]["types"]["ego"]["offroad"]["midblock_frame_rate"] is None

@@ -82,3 +82,33 @@ def test_agrees_with_exact_distance_on_random_points():
     mask = offroad_mask(g, np.full(len(xy), OT.VEHICLE, np.int8), xy)
     assert keep.sum() > 19000 and 0.2 < mask.mean() < 0.5
     np.testing.assert_array_equal(mask[keep], dist[keep] > 0.5)
+
+
+def test_a_mid_block_crossing_is_a_crossing_only_in_its_corridor(straight):
+    # A walker crossing from the south sidewalk (200, -12) to the north one (200, 12): its corridor is
+    # the segment widened to 4 m (2 m either side) plus the 0.5 m margin.
+    seg = [200.0, -12.0, 200.0, 12.0]
+    pts = [(200.0, 0.0), (202.4, 3.0), (202.6, 3.0), (230.0, 0.0), (200.0, 12.0)]
+    types = np.full(len(pts), OT.PEDESTRIAN, np.int8)
+    xy = np.array(pts, float)
+    on = np.tile(seg, (len(pts), 1))
+    codes = place_codes(straight, types, xy, crossing=on)
+    assert codes.tolist() == [Place.MIDBLOCK, Place.MIDBLOCK, Place.OTHER, Place.OTHER, Place.OWN]
+    assert offroad_mask(straight, types, xy, crossing=on).tolist() == [False, False, True, True, False]
+    # Without the annotation (NaN, or none at all) every one on the road is off it.
+    none = np.full((len(pts), 4), np.nan)
+    assert place_codes(straight, types, xy, crossing=none).tolist() == _codes(straight, types, pts)
+    assert place_codes(straight, types, xy, crossing_width=0.0, crossing=on)[1] == Place.OTHER
+    # Drivers get no corridor.
+    car = np.array([OT.VEHICLE], np.int8)
+    assert place_codes(straight, car, np.array([[200.0, 12.0]]), crossing=on[:1])[0] == Place.OTHER
+    with pytest.raises(ValueError):
+        place_codes(straight, types, xy, crossing=on[:2])
+
+
+def test_segment_distance():
+    from wm_bench.metrics.offroad import segment_distance
+
+    seg = np.array([[0.0, 0.0, 10.0, 0.0]] * 4 + [[1.0, 1.0, 1.0, 1.0]])
+    xy = np.array([[5.0, 3.0], [-4.0, 3.0], [13.0, -4.0], [7.0, 0.0], [4.0, 5.0]])
+    np.testing.assert_allclose(segment_distance(xy, seg), [3.0, 5.0, 5.0, 0.0, 5.0])

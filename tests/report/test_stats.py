@@ -68,7 +68,7 @@ def test_table_marks_undefined_rates():
                          "exo_collision_agent_rate": None, "offroad": None}}}}
     table = format_table(stats)
     row = next(line for line in table.splitlines() if line.startswith("ego"))
-    assert row.split() == ["ego", "1", "1.0", "3.00", "3.00", "3.50", "-", "-", "-", "-", "-", "-", "-"]
+    assert row.split() == ["ego", "1", "1.0", "3.00", "3.00", "3.50"] + ["-"] * 8
     assert "(off-road skipped): m" in table
 
 

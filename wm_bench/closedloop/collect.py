@@ -14,7 +14,8 @@ least once in the window, by agent id; track ids are the simulator's agent ids. 
 where it is not observed); ``observed`` = it is in the observed set (for the ego: always). Routes:
 the lanes the track is on from the last observed frame to the window's end, in order, followed by
 the lanes of the simulator's route of the agent at the window's end (which reaches >= 50 m ahead);
-pedestrians off lanes contribute none. The `SimState` is the simulator snapshot at the last
+pedestrians off lanes contribute none. `crossing`: each pedestrian's mid-block road crossing while
+it is on one (`WorldFrame.crossing`). The `SimState` is the simulator snapshot at the last
 observed frame.
 
 A window's state is needed at its last observed frame, known only once the whole episode is
@@ -83,6 +84,8 @@ class Recording:
         lane: [N, F] int32 lane index, NO_LANE where absent or off lanes.
         present: [N, F] bool, the agent exists. observed: [N, F] bool, in the ego's observed set
             (False for the ego's own row).
+        crossing: [N, F, 4] float64 mid-block crossing segments (`WorldFrame.crossing`), or None
+            when the simulator's frames carry none.
     """
 
     agent_id: np.ndarray
@@ -99,6 +102,7 @@ class Recording:
     lane: np.ndarray
     present: np.ndarray
     observed: np.ndarray
+    crossing: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:
@@ -175,9 +179,13 @@ def build_recording(frames: Sequence[Any], steps: np.ndarray, radius: float, max
     observed[row, col] = np.concatenate([observed_set(f.x, f.y, f.ego_row, radius, max_agents) for f in frames])
     object_type = np.zeros(N, np.int8)
     object_type[row] = np.concatenate([f.object_type for f in frames])
+    crossing = None
+    if all(getattr(f, "crossing", None) is not None for f in frames):
+        crossing = np.full((N, F, 4), np.nan)
+        crossing[row, col] = np.concatenate([f.crossing for f in frames])
     ego = int(np.searchsorted(agent_id, frames[0].agent_id[frames[0].ego_row]))
     return Recording(agent_id=agent_id, object_type=object_type, ego=ego, frames=np.asarray(steps, np.int64),
-                     lane=lane, present=present, observed=observed, **out)
+                     lane=lane, present=present, observed=observed, crossing=crossing, **out)
 
 
 def _lane_route(graph: LaneGraph, lanes: np.ndarray, tail: Sequence[str]) -> tuple[str, ...]:
@@ -345,6 +353,7 @@ def _scenario(rec: Recording, graph: LaneGraph, cfg: CollectConfig, sid: str, s:
         object_type=otype.astype(np.int8),
         source_type=np.array([SOURCE_TYPE.get(int(t), ObjectType(int(t)).name.lower()) for t in otype], dtype=object),
         category=category, valid=valid, observed=observed, routes=routes,
+        crossing=None if rec.crossing is None else rec.crossing[sl],
         split=split, source="sim", seed=seed, logging_policy=cfg.ego_policy,
         source_id=f"{cfg.run_name}-e{episode:06d}@{s}",
         **{name: getattr(rec, name)[sl] for name in FRAME_FIELDS},

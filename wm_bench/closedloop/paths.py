@@ -13,7 +13,9 @@ Pedestrians: points along the sidewalk rings (walk lines) in a random direction.
 (first ring hit within `cross_max_distance` by the ray from the point across the road) and walk
 there straight over the road, in a new random direction. Ours: a ray whose walk would not pass over
 the road (its midpoint off it: a corner of the ring) is no crossing, and a walker has at most one
-crossing pending (`_may_cross`). ``junctions`` (ours): at the first point of a crossing line's
+crossing pending (`_may_cross`). Each crossing is recorded from the decision (departure and landing
+point in `ii`) until the walker is off the road on the far side (`end_crossing`), for the
+scenario's `crossing` annotation. ``junctions`` (ours): at the first point of a crossing line's
 entry take it with `junction_cross_probability`, walk along it, and land on the ring at its far end.
 
 `cut`: among the first half of the points, drop those up to the last one within `cut_radius` of the
@@ -29,9 +31,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from wm_bench.closedloop.raster import RAS_DRIVABLE, first_hit, raster_at
-from wm_bench.closedloop.world import (F_X, F_Y, I_ACTIVE, I_KIND, I_PATH_LEN, I_PED_DIR, I_PED_MODE, I_PLAN_DEAD,
-                                       I_PLAN_LEN, I_PLAN_TAIL, KIND_PED, PED_CROSSING, PED_RING)
+from wm_bench.closedloop.raster import RAS_DRIVABLE, RAS_MARGIN, first_hit, raster_at
+from wm_bench.closedloop.world import (F_X, F_Y, I_ACTIVE, I_CROSS, I_DEP_K, I_DEP_LINE, I_KIND, I_LAND_K,
+                                       I_LAND_LINE, I_PATH_LEN, I_PED_DIR, I_PED_MODE, I_PLAN_DEAD, I_PLAN_LEN,
+                                       I_PLAN_TAIL, KIND_PED, PED_CROSSING, PED_RING)
 
 
 @njit(cache=True)
@@ -232,20 +235,40 @@ def across_road(wk, rs, line: int, k: int, max_dist: float) -> tuple[int, int]:
 
 
 @njit(cache=True)
-def _may_cross(w, a: int, interval: float, cut_radius: float) -> bool:
-    """No road crossing is pending: none ahead in the path (no gap between points), and the
-    walker is not on one (it is near path point 0).
-
-    One crossing at a time is ours: SUMMIT draws a crossing at every new point, and with two
-    jumps in the first half of a path its cut-to-nearest sends walkers diagonally over ground
-    that is neither sidewalk nor road.
-    """
+def _between_crossings(w, a: int, interval: float, cut_radius: float) -> bool:
+    """No road crossing is pending in walker a's path (no gap between points) and it is not on one
+    (it is near path point 0)."""
     n = w.ii[I_PATH_LEN, a]
     gap = 1.5 * interval
     for k in range(n - 1):
         if np.hypot(w.path_xy[a, k + 1, 0] - w.path_xy[a, k, 0], w.path_xy[a, k + 1, 1] - w.path_xy[a, k, 1]) > gap:
             return False
     return np.hypot(w.f[F_X, a] - w.path_xy[a, 0, 0], w.f[F_Y, a] - w.path_xy[a, 0, 1]) <= 2.0 * interval + cut_radius
+
+
+@njit(cache=True)
+def _may_cross(w, a: int, interval: float, cut_radius: float) -> bool:
+    """Walker a may start a road crossing: it is between crossings, and the last one is over.
+
+    One crossing at a time is ours: SUMMIT draws a crossing at every new point, and with two
+    jumps in the first half of a path its cut-to-nearest sends walkers diagonally over ground
+    that is neither sidewalk nor road.
+    """
+    return w.ii[I_CROSS, a] == 0 and _between_crossings(w, a, interval, cut_radius)
+
+
+@njit(cache=True)
+def end_crossing(w, rs, c, a: int) -> None:
+    """Clear walker a's mid-block crossing once it is over: nothing pending, near path point 0 on
+    the far sidewalk, and clear of the road by the removal margin (a raster cell's centre test
+    alone would end it up to half a cell inside the road, short of the sidewalk band). Cut-to-
+    nearest may drop the planned landing point while the walker is still on the road, so the
+    landing point's presence cannot tell."""
+    if w.ii[I_CROSS, a] == 0 or not _between_crossings(w, a, c.path_interval, c.cut_radius):
+        return
+    o = rs.origin
+    if not raster_at(rs.ras, o[0], o[1], rs.cell, w.f[F_X, a], w.f[F_Y, a], RAS_MARGIN):
+        w.ii[I_CROSS, a] = 0
 
 
 @njit(cache=True)
@@ -276,6 +299,8 @@ def ped_extend(w, wk, rs, c, a: int, pool, cur) -> bool:
         if draw(pool, cur) <= c.cross_p and _may_cross(w, a, c.path_interval, c.cut_radius):
             line2, k2 = across_road(wk, rs, line, k, c.cross_max)
             if line2 >= 0:
+                w.ii[I_CROSS, a], w.ii[I_DEP_LINE, a], w.ii[I_DEP_K, a] = 1, line, k
+                w.ii[I_LAND_LINE, a], w.ii[I_LAND_K, a] = line2, k2
                 w.ii[I_PED_DIR, a] = _random_dir(pool, cur)
                 _append(w, a, line2, float(k2), walk_xy(wk, line2, k2))
                 return True

@@ -35,7 +35,12 @@ F_INTEG, F_LAST_ERR, F_STEER, F_STUCK = range(10, 14)
 NF = 14
 # Integer fields (rows of `ii`).
 I_ACTIVE, I_KIND, I_ID, I_PATH_LEN, I_PLAN_LEN, I_PLAN_TAIL, I_PED_DIR, I_PED_MODE, I_HAS_ERR, I_PLAN_DEAD = range(10)
-NI = 10
+# A pedestrian's mid-block road crossing (``ped_crossing=anywhere``), from the jump until its landing
+# point is passed: a flag and the (walk line, point) of its departure and landing. An annotation
+# only (`WorldFrame.crossing`, the scenario's `crossing`): no step reads it.
+I_CROSS, I_DEP_LINE, I_DEP_K, I_LAND_LINE, I_LAND_K = range(10, 15)
+NI = 15
+NI_V1 = 10  # integer rows of a version-1 state (written before the crossing annotation)
 # Global counters (`gi`) and floats (`g`).
 G_TIME, G_EGO_CMD = 0, 1  # sim time; the ego's speed command under the external policy
 NG = 2
@@ -55,7 +60,7 @@ PED_RING, PED_CROSSING = 0, 1
 # Controller columns of `SimState.controller`.
 CONTROLLER_FIELDS = ("speed", "steer", "speed_integral", "speed_last_error", "has_last_error", "stuck_time")
 _CTRL_F = (F_SPEED, F_STEER, F_INTEG, F_LAST_ERR)
-STATE_VERSION = 1
+STATE_VERSION = 2  # 2: the crossing rows of `ii`; version 1 is read with no crossing pending
 
 
 class WorldState(NamedTuple):
@@ -154,15 +159,17 @@ def from_sim_state(state: SimState) -> tuple[WorldState, dict]:
         extra = json.loads(state.extra)
     except json.JSONDecodeError as exc:
         raise ValidationError(f"extra is not JSON: {exc}", file=where, field="extra", expected="JSON text")
-    if extra.get("version") != STATE_VERSION:
+    if extra.get("version") not in (1, STATE_VERSION):
         raise ValidationError(f"extra version {extra.get('version')!r}", file=where, field="extra",
-                              expected=f"a wm_bench simulator state, version {STATE_VERSION}")
+                              expected=f"a wm_bench simulator state, version 1 or {STATE_VERSION}")
     if state.controller.shape[1] != len(CONTROLLER_FIELDS):
         raise ValidationError(f"controller width {state.controller.shape[1]}", file=where, field="controller",
                               expected=f"{len(CONTROLLER_FIELDS)} columns {CONTROLLER_FIELDS}")
     w = WorldState.empty(extra["capacity"], extra["path_capacity"], extra["plan_capacity"])
     s = np.asarray(extra["slot"], dtype=np.int64)
     ii = _unpack(extra["ii"]).astype(np.int64)
+    if extra["version"] == 1 and ii.shape[0] == NI_V1:
+        ii = np.concatenate([ii, np.zeros((NI - NI_V1, ii.shape[1]), np.int64)])
     if ii.shape != (NI, len(s)) or len(s) != state.agent_id.shape[0] or (len(s) and s[0] != EGO):
         raise ValidationError("slots do not match the agents", file=where, field="extra.slot",
                               expected=f"{state.agent_id.shape[0]} slots, the ego first")

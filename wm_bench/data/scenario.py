@@ -45,6 +45,11 @@ class Scenario:
         seed: seed of the generating episode (None for imported data).
         logging_policy: the ego's policy during collection (None when unknown).
         source_id: the id in the source dataset (file stem, av2 scenario id).
+        crossing: [A, T, 4] float64 (x0, y0, x1, y1), the departure and landing points (on the two
+            sidewalks) of the mid-block road crossing a pedestrian is on, from its decision to
+            cross until it has passed the landing point; NaN at every other frame. None where the
+            source has no such annotation (imported data). The off-road statistic counts a
+            walker inside its crossing's corridor as on a crossing (`metrics.offroad`).
     """
 
     scenario_id: str
@@ -71,6 +76,7 @@ class Scenario:
     seed: int | None = None
     logging_policy: str | None = None
     source_id: str | None = None
+    crossing: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         validate_scenario(self)
@@ -112,6 +118,8 @@ def scenario_diff(a: Scenario, b: Scenario) -> str | None:
     """Name of the first field where two scenarios differ, or None when equal to the bit."""
     for name in Scenario.__dataclass_fields__:
         va, vb = getattr(a, name), getattr(b, name)
+        if (va is None) != (vb is None):
+            return name
         if isinstance(va, np.ndarray):
             if va.shape != vb.shape or va.dtype != vb.dtype:
                 return name
@@ -167,6 +175,8 @@ def validate_scenario(s: Scenario) -> None:
         a, t = np.argwhere(s.observed & ~s.valid)[0]
         raise ValidationError(f"observed but not valid (track {s.track_ids[a]!r}, frame {t})",
                               file=where, field="observed", expected="observed implies valid")
+    if s.crossing is not None:
+        _validate_crossing(s.crossing, s.valid, s.track_ids, where)
     if len(s.routes) != A:
         raise ValidationError(f"{len(s.routes)} routes for {A} tracks", file=where, field="routes",
                               expected="one route (possibly empty) per track")
@@ -174,6 +184,21 @@ def validate_scenario(s: Scenario) -> None:
         raise ValidationError("duplicate track ids", file=where, field="track_ids", expected="unique ids")
     if int((s.category == Category.EGO).sum()) > 1:
         raise ValidationError("more than one ego track", file=where, field="category", expected="at most one EGO")
+
+
+def _validate_crossing(crossing: np.ndarray, valid: np.ndarray, track_ids: np.ndarray, where: str) -> None:
+    A, T = valid.shape
+    if crossing.shape != (A, T, 4) or crossing.dtype != np.float64:
+        raise ValidationError(f"shape {crossing.shape} dtype {crossing.dtype}", file=where, field="crossing",
+                              expected=f"[{A}, {T}, 4] float64 or None")
+    finite = np.isfinite(crossing)
+    on = finite.all(-1)
+    bad = (finite.any(-1) & ~on) | (on & ~valid)
+    if bad.any():
+        a, t = np.argwhere(bad)[0]
+        raise ValidationError(f"partial or invalid-frame crossing (track {track_ids[a]!r}, frame {t})",
+                              file=where, field="crossing",
+                              expected="all four coordinates finite at a valid frame, or all NaN")
 
 
 @dataclass(frozen=True, eq=False)

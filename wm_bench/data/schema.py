@@ -4,7 +4,9 @@ A shard holds three tables (four with simulator states):
 - ``scenarios``: one row per scenario (identity, time base, split, provenance, sim-state header).
 - ``tracks``: long format, one row per track per frame over the track's span (first to last
   valid frame; gaps inside it are rows with ``valid = false`` and null fields), sorted by
-  (scenario, track_index, frame).
+  (scenario, track_index, frame). Optional columns (`CROSSING_COLUMNS`, the scenario's
+  `crossing`) are present in a shard exactly when its scenarios carry that annotation; stores
+  written before they existed read as before.
 - ``routes``: one row per track, the lane ids of its route.
 - ``sim_states``: one row per simulator agent of each scenario that has a stored state.
 
@@ -47,6 +49,9 @@ SIM_STATE_COLUMNS: dict[str, pa.DataType] = {
     "route": pa.list_(STR), "controller": pa.list_(pa.float64()),
 }
 TRACK_DICT_COLUMNS = ["scenario_id", "track_id", "source_type"]
+# `Scenario.crossing`: optional track columns, null where a track is on no mid-block crossing.
+CROSSING_COLUMNS: dict[str, pa.DataType] = {name: pa.float64() for name in
+                                            ("cross_x0", "cross_y0", "cross_x1", "cross_y1")}
 
 
 def _floats(values: np.ndarray) -> pa.Array:
@@ -75,10 +80,12 @@ def scenarios_to_tables(scenarios: Sequence[Scenario], sim_states: Sequence[SimS
     if unknown:
         raise ValidationError(f"sim states for scenarios not in the shard: {sorted(unknown)[:3]}",
                               field="scenario_id", expected="a state per scenario of the shard at most")
+    crossing = _shard_has_crossing(scenarios)
     rows_per: list[int] = []
     cols: dict[str, list] = {k: [] for k in ("scenario_id", "track_index", "track_id", "frame", "timestamp_ns",
                                              *TRACK_FLOAT_FIELDS, "valid", "observed", "object_type",
-                                             "source_type", "category")}
+                                             "source_type", "category",
+                                             *(CROSSING_COLUMNS if crossing else ()))}
     routes = {"scenario_id": [], "track_index": [], "route": []}
     for s in scenarios:
         spans = [_track_span(s, a) for a in range(s.num_tracks)]
@@ -98,17 +105,21 @@ def scenarios_to_tables(scenarios: Sequence[Scenario], sim_states: Sequence[SimS
         cols["object_type"].append(s.object_type[a_idx])
         cols["source_type"].append(s.source_type[a_idx])
         cols["category"].append(s.category[a_idx])
+        if crossing:
+            for j, name in enumerate(CROSSING_COLUMNS):
+                cols[name].append(s.crossing[a_idx, f_idx, j])
         routes["scenario_id"].extend([s.scenario_id] * s.num_tracks)
         routes["track_index"].extend(range(s.num_tracks))
         routes["route"].extend([list(r) for r in s.routes])
+    columns = {**TRACK_COLUMNS, **(CROSSING_COLUMNS if crossing else {})}
     if scenarios:
         cat = {k: np.concatenate(v) for k, v in cols.items()}
         tracks = pa.table({
             name: (_floats(cat[name]) if typ == pa.float64() else pa.array(cat[name], type=typ))
-            for name, typ in TRACK_COLUMNS.items()
+            for name, typ in columns.items()
         })
     else:  # an empty shard (an episode range that yielded no window) is still a shard
-        tracks = pa.schema([pa.field(k, v) for k, v in TRACK_COLUMNS.items()]).empty_table()
+        tracks = pa.schema([pa.field(k, v) for k, v in columns.items()]).empty_table()
     st = [states.get(s.scenario_id) for s in scenarios]
     scen = pa.table({
         "scenario_id": pa.array([s.scenario_id for s in scenarios], STR),
@@ -136,6 +147,17 @@ def scenarios_to_tables(scenarios: Sequence[Scenario], sim_states: Sequence[SimS
     return tables
 
 
+def _shard_has_crossing(scenarios: Sequence[Scenario]) -> bool:
+    """Whether the shard's scenarios carry `crossing`; all of them or none must."""
+    has = [s.crossing is not None for s in scenarios]
+    if any(has) and not all(has):
+        odd = scenarios[has.index(not has[0])]
+        raise ValidationError("some scenarios of the shard have a crossing annotation and some do not",
+                              file=f"scenario {odd.scenario_id!r}", field="crossing",
+                              expected="all scenarios of a shard annotated, or none")
+    return bool(has) and has[0]
+
+
 def _sim_states_table(states: Sequence[SimState]) -> pa.Table:
     data: dict[str, pa.Array] = {}
     data["scenario_id"] = pa.array([s.scenario_id for s in states for _ in range(s.agent_id.size)], STR)
@@ -160,6 +182,9 @@ class ShardArrays:
         self.cols = {name: column_numpy(tracks, name) for name in
                      ("track_index", "frame", "timestamp_ns", *TRACK_FLOAT_FIELDS, "valid", "observed",
                       "object_type", "category")}
+        self.crossing = all(name in tracks.column_names for name in CROSSING_COLUMNS)
+        if self.crossing:
+            self.cols.update({name: column_numpy(tracks, name) for name in CROSSING_COLUMNS})
         self.track_id = _dict_decode(tracks, "track_id")
         self.source_type = _dict_decode(tracks, "source_type")
         self.routes = routes.column("route").to_pylist()
@@ -227,6 +252,11 @@ class ShardArrays:
             arr = np.zeros((A, T), bool)
             arr[ti, fr] = self.cols[f][r0:r1]
             dense[f] = arr
+        crossing = None
+        if self.crossing:
+            crossing = np.full((A, T, 4), np.nan)
+            for j, name in enumerate(CROSSING_COLUMNS):
+                crossing[ti, fr, j] = self.cols[name][r0:r1]
         first = np.full(A, -1, np.int64)
         first[ti[::-1]] = np.arange(r1 - r0)[::-1] + r0  # first row of each track
         if (first < 0).any():
@@ -240,7 +270,8 @@ class ShardArrays:
             track_ids=self.track_id[first], object_type=self.cols["object_type"][first].astype(np.int8),
             source_type=self.source_type[first], category=self.cols["category"][first].astype(np.int8),
             routes=tuple(tuple(r) for r in self.routes[q0:q1]), split=sc["split"], source=sc["source"],
-            seed=sc["seed"], logging_policy=sc["logging_policy"], source_id=sc["source_id"], **dense,
+            seed=sc["seed"], logging_policy=sc["logging_policy"], source_id=sc["source_id"], crossing=crossing,
+            **dense,
         )
 
 

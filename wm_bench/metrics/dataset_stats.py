@@ -15,9 +15,14 @@ Tracks are grouped by role and type: the ego is its own group ("ego"), every oth
   (`metrics.collisions`); not defined for the ego.
 * off-road (`metrics.offroad`, margin 0.5 m): `offroad_frame_rate` = off-road valid agent-frames /
   valid agent-frames, `offroad_agent_rate` = agents off-road at least once / agents. Each splits
-  into `..._other_area_...` (pedestrian on the road, i.e. a mid-block crossing; driver on the
-  walkway) and `..._nowhere_...` (outside both). Not defined for static/unknown objects, nor for
-  scenarios whose map is not in the store (those are listed in `maps_missing`).
+  into `..._other_area_...` (pedestrian on the road; driver on the walkway) and `..._nowhere_...`
+  (outside both). A pedestrian inside the corridor of the mid-block crossing it is on
+  (`Scenario.crossing`, 4 m wide) is on a crossing, not off-road; `midblock_frame_rate` /
+  `midblock_agent_rate` count those frames and walkers (the jaywalking the release's crossings
+  produce), and `crossing_annotated_scenarios` says how many scenarios carry the annotation
+  (imported data does not: there every pedestrian on the road is off-road). Not defined for
+  static/unknown objects, nor for scenarios whose map is not in the store (listed in
+  `maps_missing`).
 """
 
 from __future__ import annotations
@@ -97,6 +102,7 @@ class TrackStats:
         collision_eligible: [A] bool, a non-ego road user that is present.
         exo_collision: [A] bool.
         place: [A, T] int8 `Place` at valid frames (`Place.NO_RULE` elsewhere), or None (no map).
+        crossing_annotated: the scenario carries `crossing` (mid-block crossings are known).
     """
 
     group: np.ndarray
@@ -107,6 +113,7 @@ class TrackStats:
     collision_eligible: np.ndarray
     exo_collision: np.ndarray
     place: np.ndarray | None
+    crossing_annotated: bool = False
 
 
 def track_stats(scenario: Scenario, graph: LaneGraph | None, margin: float = DEFAULT_MARGIN) -> TrackStats:
@@ -121,10 +128,12 @@ def track_stats(scenario: Scenario, graph: LaneGraph | None, margin: float = DEF
         a, t = np.nonzero(scenario.valid)
         place = np.full(scenario.valid.shape, Place.NO_RULE, np.int8)
         xy = np.stack([scenario.x[a, t], scenario.y[a, t]], -1)
-        place[a, t] = place_codes(graph, scenario.object_type[a], xy, margin)
+        crossing = None if scenario.crossing is None else scenario.crossing[a, t]
+        place[a, t] = place_codes(graph, scenario.object_type[a], xy, margin, crossing)
     return TrackStats(group=group, present=present, valid=scenario.valid, speed=speed,
                       accel=track_accel(scenario, speed), collision_eligible=eligible,
-                      exo_collision=exo_collisions(scenario), place=place)
+                      exo_collision=exo_collisions(scenario), place=place,
+                      crossing_annotated=scenario.crossing is not None)
 
 
 def _bin_index(values: np.ndarray, spec: dict) -> np.ndarray:
@@ -169,12 +178,15 @@ class _Acc:
         q: np.zeros((len(GROUPS), _nbins(s) + 2), np.int64) for q, s in HIST_SPEC.items()})
     sums: dict[str, np.ndarray] = field(default_factory=lambda: {q: np.zeros(len(GROUPS)) for q in HIST_SPEC})
     coll: np.ndarray = field(default_factory=lambda: np.zeros((len(GROUPS), 2), np.int64))  # eligible, hit
-    # off-road: frames, off, other, nowhere; agents, ever off, ever other, ever nowhere
-    off: np.ndarray = field(default_factory=lambda: np.zeros((len(GROUPS), 8), np.int64))
+    # off-road: frames, off, other, nowhere, midblock; agents, ever off, ever other, ever nowhere,
+    # ever midblock
+    off: np.ndarray = field(default_factory=lambda: np.zeros((len(GROUPS), 10), np.int64))
+    crossing_annotated: int = 0
 
     def add(self, ts: TrackStats) -> None:
         G = len(GROUPS)
         self.num_scenarios += 1
+        self.crossing_annotated += ts.crossing_annotated
         counts = np.bincount(ts.group[ts.present], minlength=G)
         self.agents += counts
         for g in np.flatnonzero(counts):
@@ -194,9 +206,11 @@ class _Acc:
             off = ruled & (ts.place != Place.OWN)
             other = ts.place == Place.OTHER
             nowhere = ts.place == Place.NOWHERE
+            midblock = ts.place == Place.MIDBLOCK
+            off &= ~midblock
             agent_ruled = ruled.any(axis=1)
-            cols = (ruled.sum(1), off.sum(1), other.sum(1), nowhere.sum(1),
-                    agent_ruled, off.any(1), other.any(1), nowhere.any(1))
+            cols = (ruled.sum(1), off.sum(1), other.sum(1), nowhere.sum(1), midblock.sum(1),
+                    agent_ruled, off.any(1), other.any(1), nowhere.any(1), midblock.any(1))
             for c, per_track in enumerate(cols):
                 self.off[:, c] += np.bincount(ts.group, weights=per_track, minlength=G).astype(np.int64)
 
@@ -220,12 +234,13 @@ class _Acc:
             entry["exo_collision_agent_rate"] = _rate(hit, eligible) if g != EGO_GROUP else None
             entry["offroad"] = self._offroad(g)
             types[name] = entry
-        return {"num_scenarios": self.num_scenarios,
+        return {"num_scenarios": self.num_scenarios, "crossing_annotated_scenarios": self.crossing_annotated,
                 "scenario_exo_collision_rate": _rate(self.scenarios_with_collision, self.num_scenarios),
                 "types": types}
 
     def _offroad(self, g: int) -> dict | None:
-        frames, off, other, nowhere, agents, a_off, a_other, a_nowhere = (int(v) for v in self.off[g])
+        frames, off, other, nowhere, midblock, agents, a_off, a_other, a_nowhere, a_midblock = (
+            int(v) for v in self.off[g])
         if not frames:
             return None
         driver = g == EGO_GROUP or ObjectType(g - 1) in DRIVER_TYPES
@@ -236,6 +251,8 @@ class _Acc:
             "offroad_nowhere_frame_rate": _rate(nowhere, frames),
             "offroad_other_area_agent_rate": _rate(a_other, agents),
             "offroad_nowhere_agent_rate": _rate(a_nowhere, agents),
+            "midblock_frame_rate": None if driver else _rate(midblock, frames),
+            "midblock_agent_rate": None if driver else _rate(a_midblock, agents),
         }
 
 
@@ -247,10 +264,13 @@ DEFINITIONS = {
                                 "least once in the window (both valid) / non-ego road users",
     "scenario_exo_collision_rate": "scenarios with at least one exo-exo overlap / scenarios",
     "offroad_frame_rate": "valid agent-frames more than margin outside the own area (drivers: drivable; "
-                          "pedestrians: sidewalk + crossing) / valid agent-frames",
+                          "pedestrians: sidewalk + marked crossings + the 4 m corridor of the mid-block "
+                          "crossing they are on) / valid agent-frames",
     "offroad_agent_rate": "agents off-road at least once / agents",
-    "offroad_other_area_*": "off-road but within margin of the other kind's area (pedestrian on the road = "
-                            "mid-block crossing; driver on the walkway)",
+    "offroad_other_area_*": "off-road but within margin of the other kind's area (pedestrian on the road "
+                            "outside its crossing; driver on the walkway)",
+    "midblock_*": "pedestrian frames (walkers) off sidewalk and marked crossings but inside the corridor of "
+                  "their mid-block crossing: jaywalking as the release does it, not off-road",
     "offroad_nowhere_*": "off-road and outside both areas (+ margin)",
     "p50/p95": "from 0.01-wide fine bins, linear inside a bin; mean from exact sums",
 }

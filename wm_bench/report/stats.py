@@ -39,12 +39,17 @@ def _pct(v: float | None) -> str:
 def format_table(stats: dict) -> str:
     """A fixed-width text table: one block per map plus one over all maps, one row per type."""
     head = (f"{'type':<13}{'agents':>7}{'/scen':>7}{'v mean':>8}{'v p50':>7}{'v p95':>7}{'a p50':>7}"
-            f"{'a p95':>7}{'coll':>8}{'off fr':>8}{'off ag':>8}{'other':>8}{'nowhere':>8}")
+            f"{'a p95':>7}{'coll':>8}{'off fr':>8}{'off ag':>8}{'other':>8}{'nowhere':>8}{'midblk':>8}")
     lines = [f"store {stats['store']}  split {stats['split'] or 'all'}  {stats['num_scenarios']} scenarios  "
              f"margin {stats['margin_m']} m",
              "v = speed m/s, a = acceleration m/s^2, coll = agents in an exo-exo collision, off fr / off ag = "
              "off-road agent-frames / agents ever, other / nowhere = off-road frames on the other kind's "
-             "area (pedestrian on the road, driver on the walkway) / on neither"]
+             "area (pedestrian on the road, driver on the walkway) / on neither, midblk = pedestrian frames "
+             "on the road inside the corridor of their mid-block crossing (not off-road)"]
+    annotated = stats["overall"].get("crossing_annotated_scenarios", 0)
+    if annotated < stats["num_scenarios"]:
+        lines.append(f"{stats['num_scenarios'] - annotated} scenarios carry no crossing annotation (imported "
+                     "data): their pedestrians on the road count as off-road")
     if stats["maps_missing"]:
         lines.append(f"maps not in the store (off-road skipped): {', '.join(stats['maps_missing'])}")
     scopes = [(f"map {m}", s) for m, s in stats["per_map"].items()]
@@ -61,7 +66,7 @@ def format_table(stats: dict) -> str:
                 f"{_fmt(sp['p50']):>7}{_fmt(sp['p95']):>7}{_fmt(ac['p50']):>7}{_fmt(ac['p95']):>7}"
                 f"{_pct(e['exo_collision_agent_rate']):>8}{_pct(off.get('offroad_frame_rate')):>8}"
                 f"{_pct(off.get('offroad_agent_rate')):>8}{_pct(off.get('offroad_other_area_frame_rate')):>8}"
-                f"{_pct(off.get('offroad_nowhere_frame_rate')):>8}")
+                f"{_pct(off.get('offroad_nowhere_frame_rate')):>8}{_pct(off.get('midblock_frame_rate')):>8}")
     return "\n".join(lines)
 
 
