@@ -107,6 +107,9 @@ class FakeSimulator:
             out.append(tuple(g.lane_ids[[lane, *succ[:1]]].tolist()))
         return tuple(out)
 
+    def route_plans(self) -> "_Routes":
+        return _Routes(self.route_lane_ids(np.arange(self.id.size)))
+
     def snapshot(self, scenario_id: str, frame: int, info: dict | None = None) -> SimState:  # info: unused here
         f = self.frame()
         n = self.id.size
@@ -134,3 +137,13 @@ class FakeSimulator:
 
 def load_fake_params(overrides: dict | None = None) -> FakeParams:
     return FakeParams(**(overrides or {}))
+
+
+class _Routes:
+    """`Simulator.route_plans` of the fake: the routes of every agent, already as lane ids."""
+
+    def __init__(self, routes: tuple[tuple[str, ...], ...]) -> None:
+        self._routes = routes
+
+    def routes(self, rows: np.ndarray) -> tuple[tuple[str, ...], ...]:
+        return tuple(self._routes[int(r)] for r in rows)

@@ -278,14 +278,14 @@ def collect_episode(graphs: Sequence[LaneGraph], params: Any, cfg: CollectConfig
         K = 1  # replaying a frame would re-run the planner: keep every frame's state instead
     last_state = max_frames(cfg) - 1 - (L - H)  # the last frame that can be a window's state frame
     checkpoints: dict[int, SimState] = {}
-    routes: dict[int, tuple[np.ndarray, tuple[tuple[str, ...], ...]]] = {}
+    routes: dict[int, tuple[np.ndarray, Any]] = {}
     sim = simulator(graph, params, seed, ego_policy="external" if driver else cfg.ego_policy)
 
     def keep(f: int, wf: Any) -> None:
         if f % K == 0 and f <= max(last_state, 0):
             checkpoints[f] = sim.snapshot("", H - 1)
-        if f >= L - 1:  # routes are cheap next to a snapshot: keep every possible window end's
-            routes[f] = (wf.agent_id, sim.route_lane_ids(np.arange(wf.agent_id.size, dtype=np.int64)))
+        if f >= L - 1:  # plans are cheap next to a snapshot: keep every possible window end's
+            routes[f] = (wf.agent_id, sim.route_plans())
 
     rec = record_episode(sim, cfg, params.dt, keep, driver)
     starts = choose_windows(rec.observed, cfg.window, rng)  # the ego's row is never observed
@@ -300,8 +300,8 @@ def collect_episode(graphs: Sequence[LaneGraph], params: Any, cfg: CollectConfig
         # A driver's seed and frame: what `planners.logging` needs to re-run it.
         info = {"driver_seed": seed, "episode_frame": int(s) + H - 1} if driver else None
         states.append(replay.goto(int(s) + H - 1).snapshot(ids[w], H - 1, info))
-        ids_f, routes_f = routes[int(s) + L - 1]
-        tails = _route_tails(ids_f, routes_f, rec.agent_id[plans[w][0]])
+        ids_f, plans_f = routes[int(s) + L - 1]
+        tails = _route_tails(ids_f, plans_f, rec.agent_id[plans[w][0]])
         scenarios.append(_scenario(rec, graph, cfg, ids[w], int(s), *plans[w], tails, split, seed, episode))
     return scenarios, states
 
@@ -320,17 +320,17 @@ def _plan_window(rec: Recording, s: int, L: int, rng: np.random.Generator) -> tu
     return rows, np.concatenate([[np.int8(Category.EGO)], cat[order]]).astype(np.int8)
 
 
-def _route_tails(frame_ids: np.ndarray, frame_routes: Sequence[tuple[str, ...]],
-                 agent_ids: np.ndarray) -> dict[int, tuple[str, ...]]:
+def _route_tails(frame_ids: np.ndarray, plans: Any, agent_ids: np.ndarray) -> dict[int, tuple[str, ...]]:
     """Simulator routes, by agent id, of those of `agent_ids` alive in a frame.
 
     Args:
-        frame_ids: [M] int64 agent ids of the frame's rows; frame_routes: their routes.
+        frame_ids: [M] int64 agent ids of the frame's rows; plans: their `sim.RoutePlans` (anything
+            with ``routes(rows)``).
     """
     ids = agent_ids[np.isin(agent_ids, frame_ids)]
     order = np.argsort(frame_ids)
     rows = order[np.searchsorted(frame_ids, ids, sorter=order)]
-    return {int(a): tuple(frame_routes[r]) for a, r in zip(ids, rows)}
+    return {int(a): r for a, r in zip(ids, plans.routes(rows))}
 
 
 def _scenario(rec: Recording, graph: LaneGraph, cfg: CollectConfig, sid: str, s: int, rows: np.ndarray,

@@ -235,15 +235,44 @@ def across_road(wk, rs, line: int, k: int, max_dist: float) -> tuple[int, int]:
 
 
 @njit(cache=True)
+def _jump_ahead(path_xy, n: int, a: int, interval: float) -> bool:
+    """Walker a's path (n points) still holds a road crossing's jump (a gap between points)."""
+    gap = 1.5 * interval
+    for k in range(n - 1):
+        if np.hypot(path_xy[a, k + 1, 0] - path_xy[a, k, 0], path_xy[a, k + 1, 1] - path_xy[a, k, 1]) > gap:
+            return True
+    return False
+
+
+@njit(cache=True)
 def _between_crossings(w, a: int, interval: float, cut_radius: float) -> bool:
     """No road crossing is pending in walker a's path (no gap between points) and it is not on one
     (it is near path point 0)."""
-    n = w.ii[I_PATH_LEN, a]
-    gap = 1.5 * interval
-    for k in range(n - 1):
-        if np.hypot(w.path_xy[a, k + 1, 0] - w.path_xy[a, k, 0], w.path_xy[a, k + 1, 1] - w.path_xy[a, k, 1]) > gap:
-            return False
+    if _jump_ahead(w.path_xy, w.ii[I_PATH_LEN, a], a, interval):
+        return False
     return np.hypot(w.f[F_X, a] - w.path_xy[a, 0, 0], w.f[F_Y, a] - w.path_xy[a, 0, 1]) <= 2.0 * interval + cut_radius
+
+
+@njit(cache=True)
+def crossing_segments(ii, path_xy, pts, off, slots, interval: float) -> np.ndarray:
+    """[M, 4] the mid-block crossings of the agents in `slots` (`WorldFrame.crossing`): departure
+    point, then the landing point while the jump is still ahead in the path, and path point 0 once
+    the walker is on the road (SUMMIT's cut re-aims it at the nearest far sidewalk point every step,
+    so that is where it walks); NaN where an agent is on none. Takes bare arrays (`walk_xy` needs
+    the walk-line points `pts` and offsets `off` only)."""
+    out = np.full((slots.shape[0], 4), np.nan)
+    for r in range(slots.shape[0]):
+        a = slots[r]
+        if ii[I_CROSS, a] == 0:
+            continue
+        q = off[ii[I_DEP_LINE, a]] + ii[I_DEP_K, a]
+        out[r, 0], out[r, 1] = pts[q, 0], pts[q, 1]
+        if _jump_ahead(path_xy, ii[I_PATH_LEN, a], a, interval):
+            q = off[ii[I_LAND_LINE, a]] + ii[I_LAND_K, a]
+            out[r, 2], out[r, 3] = pts[q, 0], pts[q, 1]
+        else:
+            out[r, 2], out[r, 3] = path_xy[a, 0, 0], path_xy[a, 0, 1]
+    return out
 
 
 @njit(cache=True)

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -40,14 +41,14 @@ from wm_bench.closedloop.gamma import gamma_kernel
 from wm_bench.closedloop.jitcache import drop_stale_caches
 from wm_bench.closedloop.mapdata import map_data
 from wm_bench.closedloop.params import SimParams
-from wm_bench.closedloop.paths import end_crossing, grow_path, refresh_path_xy, update_path, upkeep_fast
+from wm_bench.closedloop.paths import crossing_segments, end_crossing, grow_path, refresh_path_xy, update_path, upkeep_fast
 from wm_bench.closedloop.raster import RAS_MARGIN, raster_at, segment_hits
 from wm_bench.closedloop.spawn import remove_agents, spawn_tick
 from wm_bench.closedloop.world import (EGO, F_HEADING, F_INTEG, F_LAST_ERR, F_LENGTH, F_PREF_SPEED, F_SPEED,
                                        F_STEER, F_VX, F_VY, F_WHEELBASE, F_WIDTH, F_X, F_Y, G_EGO_CMD, G_TIME, GI_AGENT_STEPS,
                                        GI_EGO_DONE, GI_EGO_OFFROAD, GI_MAX_DRAWS, GI_REM_PATH, GI_STEP, I_ACTIVE,
-                                       I_CROSS, I_DEP_K, I_DEP_LINE, I_HAS_ERR, I_ID, I_KIND, I_LAND_K, I_LAND_LINE,
-                                       I_PATH_LEN, I_PLAN_LEN, KIND_PED, OBJECT_TYPE, WorldState, from_sim_state, to_sim_state)
+                                       I_CROSS, I_HAS_ERR, I_ID, I_KIND, I_PATH_LEN, I_PLAN_LEN, KIND_PED,
+                                       OBJECT_TYPE, WorldState, from_sim_state, to_sim_state)
 from wm_bench.data.maps.lane_graph import NO_LANE, LaneGraph
 from wm_bench.data.scenario import SimState
 from wm_bench.errors import MapError
@@ -73,8 +74,21 @@ class WorldFrame:
     ego_row: int
     lane: np.ndarray        # int32 lane of path point 0; NO_LANE for pedestrians
     # [M, 4] float64 (x0, y0, x1, y1): the mid-block road crossing a pedestrian is on, from the
-    # decision to cross until it is off the road on the far side (`_crossings`); NaN for everyone else.
+    # decision to cross until it is off the road on the far side (`paths.crossing_segments`); NaN
+    # for everyone else.
     crossing: np.ndarray | None = None
+
+
+class RoutePlans(NamedTuple):
+    """The agents' plans at one instant (`Simulator.route_plans`). M = agents of the frame."""
+
+    lane_ids: np.ndarray  # [L] str, the graph's lane ids
+    plan: np.ndarray      # [M, Q] int64 lane indices (a copy)
+    n: np.ndarray         # [M] plan lengths; 0 for pedestrians (no lanes)
+
+    def routes(self, rows: np.ndarray) -> tuple[tuple[str, ...], ...]:
+        """Lane ids of the routes of the agents in `rows`."""
+        return tuple(tuple(self.lane_ids[self.plan[r, :self.n[r]]].tolist()) for r in np.asarray(rows, np.int64))
 
 
 @njit(cache=True)
@@ -369,25 +383,9 @@ class Simulator:
         f = w.f[:, s]
         return WorldFrame(time=w.time, agent_id=w.ii[I_ID, s].copy(), object_type=OBJECT_TYPE[kind],
                           x=f[F_X], y=f[F_Y], heading=f[F_HEADING], vx=f[F_VX], vy=f[F_VY], length=f[F_LENGTH],
-                          width=f[F_WIDTH], ego_row=0, lane=lane, crossing=self._crossings(s))
-
-    def _crossings(self, s: np.ndarray) -> np.ndarray:
-        """[M, 4] mid-block crossings of the agents in slots `s` (`WorldFrame.crossing`): the
-        departure point, then the landing point while the jump is still ahead in the path, and the
-        path's point 0 once the walker is on the road (SUMMIT's cut re-aims it at the nearest far
-        sidewalk point every step, so that is where it walks)."""
-        w, wk = self.world, self._m.walks
-        out = np.full((s.size, 4), np.nan)
-        on = np.flatnonzero(w.ii[I_CROSS, s] != 0)
-        if on.size:
-            a = s[on]
-            out[on, 0:2] = wk.pts[wk.off[w.ii[I_DEP_LINE, a]] + w.ii[I_DEP_K, a]]
-            step = np.linalg.norm(np.diff(w.path_xy[a], axis=1), axis=-1)  # [n, P - 1]
-            inside = np.arange(step.shape[1])[None, :] < (w.ii[I_PATH_LEN, a] - 1)[:, None]
-            pending = ((step > 1.5 * self.params.path_interval) & inside).any(axis=1)
-            land = wk.pts[wk.off[w.ii[I_LAND_LINE, a]] + w.ii[I_LAND_K, a]]
-            out[on, 2:4] = np.where(pending[:, None], land, w.path_xy[a, 0])
-        return out
+                          width=f[F_WIDTH], ego_row=0, lane=lane,
+                          crossing=crossing_segments(w.ii, w.path_xy, self._m.walks.pts, self._m.walks.off, s,
+                                                     self.params.path_interval))
 
     def snapshot(self, scenario_id: str, frame: int, info: dict | None = None) -> SimState:
         """The complete state (every agent, paths, plans, controllers, RNG) as a `SimState`; `info`
@@ -397,7 +395,12 @@ class Simulator:
 
     def route_lane_ids(self, agent_rows: np.ndarray) -> tuple[tuple[str, ...], ...]:
         """Lane ids of each agent's route from its current lane (rows of `frame()`; pedestrians: ())."""
-        s = self.world.slots()[np.asarray(agent_rows, dtype=np.int64)]
-        ids = self.graph.lane_ids
-        return tuple(() if self.world.ii[I_KIND, a] == KIND_PED else
-                     tuple(ids[self.world.plan[a, :self.world.ii[I_PLAN_LEN, a]]].tolist()) for a in s)
+        return self.route_plans().routes(agent_rows)
+
+    def route_plans(self) -> RoutePlans:
+        """Every agent's plan now (rows of `frame()`), as arrays: a recorder keeps these at every
+        frame and turns only the few it needs into lane ids (`RoutePlans.routes`)."""
+        w = self.world
+        s = w.slots()
+        n = np.where(w.ii[I_KIND, s] == KIND_PED, 0, w.ii[I_PLAN_LEN, s])
+        return RoutePlans(self.graph.lane_ids, w.plan[s, :int(n.max(initial=0))], n)

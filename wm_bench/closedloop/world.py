@@ -110,7 +110,7 @@ class WorldState(NamedTuple):
 
 def _pack(a: np.ndarray) -> dict:
     a = np.ascontiguousarray(a)
-    data = base64.b64encode(zlib.compress(a.tobytes(), 6)).decode()
+    data = base64.b64encode(zlib.compress(a.tobytes(), 1)).decode()  # level 1: several times faster than 6
     return {"dtype": a.dtype.str, "shape": list(a.shape), "data": data}
 
 
