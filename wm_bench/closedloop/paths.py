@@ -288,12 +288,12 @@ def _may_cross(w, a: int, interval: float, cut_radius: float) -> bool:
 
 @njit(cache=True)
 def end_crossing(w, rs, c, a: int) -> None:
-    """Clear walker a's mid-block crossing once it is over: nothing pending, near path point 0 on
-    the far sidewalk, and clear of the road by the removal margin (a raster cell's centre test
-    alone would end it up to half a cell inside the road, short of the sidewalk band). Cut-to-
-    nearest may drop the planned landing point while the walker is still on the road, so the
-    landing point's presence cannot tell."""
-    if w.ii[I_CROSS, a] == 0 or not _between_crossings(w, a, c.path_interval, c.cut_radius):
+    """Clear the mid-block crossing of walker a (on one: ``ii[I_CROSS, a] != 0``) once it is over:
+    nothing pending, near path point 0 on the far sidewalk, and clear of the road by the removal
+    margin (a raster cell's centre test alone would end it up to half a cell inside the road, short
+    of the sidewalk band). Cut-to-nearest may drop the planned landing point while the walker is
+    still on the road, so the landing point's presence cannot tell."""
+    if not _between_crossings(w, a, c.path_interval, c.cut_radius):
         return
     o = rs.origin
     if not raster_at(rs.ras, o[0], o[1], rs.cell, w.f[F_X, a], w.f[F_Y, a], RAS_MARGIN):

@@ -41,7 +41,8 @@ from wm_bench.closedloop.gamma import gamma_kernel
 from wm_bench.closedloop.jitcache import drop_stale_caches
 from wm_bench.closedloop.mapdata import map_data
 from wm_bench.closedloop.params import SimParams
-from wm_bench.closedloop.paths import crossing_segments, end_crossing, grow_path, refresh_path_xy, update_path, upkeep_fast
+from wm_bench.closedloop.paths import (crossing_segments, end_crossing, grow_path, refresh_path_xy, update_path,
+                                       upkeep_fast)
 from wm_bench.closedloop.raster import RAS_MARGIN, raster_at, segment_hits
 from wm_bench.closedloop.spawn import remove_agents, spawn_tick
 from wm_bench.closedloop.world import (EGO, F_HEADING, F_INTEG, F_LAST_ERR, F_LENGTH, F_PREF_SPEED, F_SPEED,

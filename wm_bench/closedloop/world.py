@@ -35,9 +35,10 @@ F_INTEG, F_LAST_ERR, F_STEER, F_STUCK = range(10, 14)
 NF = 14
 # Integer fields (rows of `ii`).
 I_ACTIVE, I_KIND, I_ID, I_PATH_LEN, I_PLAN_LEN, I_PLAN_TAIL, I_PED_DIR, I_PED_MODE, I_HAS_ERR, I_PLAN_DEAD = range(10)
-# A pedestrian's mid-block road crossing (``ped_crossing=anywhere``), from the jump until its landing
-# point is passed: a flag and the (walk line, point) of its departure and landing. An annotation
-# only (`WorldFrame.crossing`, the scenario's `crossing`): no step reads it.
+# A pedestrian's mid-block road crossing (``ped_crossing=anywhere``), from the decision to cross
+# until it is off the road on the far side (`paths.end_crossing`): a flag and the (walk line, point)
+# of its departure and landing. Motion never reads them; the flag only keeps a walker from deciding
+# another crossing before this one is over (`paths._may_cross`). They feed `WorldFrame.crossing`.
 I_CROSS, I_DEP_LINE, I_DEP_K, I_LAND_LINE, I_LAND_K = range(10, 15)
 NI = 15
 NI_V1 = 10  # integer rows of a version-1 state (written before the crossing annotation)

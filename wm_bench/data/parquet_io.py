@@ -86,17 +86,22 @@ def write_table_atomic(table: pa.Table, path: Path, root: Path, table_name: str,
 
 
 def read_table_checked(path: Path, table_name: str, columns: dict[str, pa.DataType],
-                       read_dictionary: list[str] | None = None) -> pa.Table:
+                       read_dictionary: list[str] | None = None,
+                       optional: dict[str, pa.DataType] | None = None) -> pa.Table:
     """Read a wm_bench Parquet file, checking version, presence and type of every column.
 
     Args:
         columns: required column name -> Arrow type (dictionary-encoded strings are accepted for
             `pa.string()` columns).
+        optional: columns read (and type-checked) only where the file has them.
     Raises:
         DataError: the file cannot be read as Parquet (truncated, not Parquet).
         SchemaError: wrong schema version, missing column or wrong type.
     """
     try:
+        if optional:
+            present = set(pq.read_schema(path).names)
+            columns = {**columns, **{k: v for k, v in optional.items() if k in present}}
         table = pq.read_table(path, columns=list(columns), read_dictionary=read_dictionary)
     except FileNotFoundError:
         raise DataError("file is missing", file=path, expected="a shard listed in the manifest") from None

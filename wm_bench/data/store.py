@@ -32,8 +32,8 @@ from wm_bench.data.maps.lane_graph import LaneGraph
 from wm_bench.data.parquet_io import (SCHEMA_VERSION, FileInfo, read_table_checked, sha256_file,
                                       write_bytes_atomic, write_table_atomic)
 from wm_bench.data.scenario import Scenario, SimState
-from wm_bench.data.schema import (CROSSING_COLUMNS, ROUTE_COLUMNS, SCENARIO_COLUMNS, SIM_STATE_COLUMNS, TRACK_COLUMNS,
-                                  TRACK_DICT_COLUMNS, ShardArrays, scenarios_to_tables, sim_states_from_table)
+from wm_bench.data.schema import (CROSSING_COLUMNS, ROUTE_COLUMNS, SCENARIO_COLUMNS, SIM_STATE_COLUMNS,
+                                  TRACK_COLUMNS, TRACK_DICT_COLUMNS, ShardArrays, scenarios_to_tables, sim_states_from_table)
 from wm_bench.errors import ChecksumError, DataError, SchemaError, ValidationError
 
 MANIFEST = "manifest.json"
@@ -166,15 +166,10 @@ class ScenarioStore:
 
     def _read(self, shard: str, table: str, columns: dict | None = None) -> pa.Table:
         cols = columns or SHARD_TABLES[table]
-        if table == "tracks" and columns is None:  # optional columns, where the shard has them
-            try:
-                names = set(pq.read_schema(self._path(shard, table)).names)
-            except (OSError, pa.ArrowException):  # missing or broken: the checked read says which
-                names = set()
-            if names.issuperset(CROSSING_COLUMNS):
-                cols = {**cols, **CROSSING_COLUMNS}
         dict_cols = [c for c in TRACK_DICT_COLUMNS if c in cols] if table == "tracks" else None
-        return read_table_checked(self._path(shard, table), table, cols, read_dictionary=dict_cols)
+        optional = CROSSING_COLUMNS if table == "tracks" and columns is None else None
+        return read_table_checked(self._path(shard, table), table, cols, read_dictionary=dict_cols,
+                                  optional=optional)
 
     def _shard(self, shard: str) -> ShardArrays:
         if shard in self._cache:

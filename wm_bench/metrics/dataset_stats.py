@@ -203,11 +203,10 @@ class _Acc:
         self.scenarios_with_collision += bool(ts.exo_collision.any())
         if ts.place is not None:
             ruled = ts.valid & (ts.place != Place.NO_RULE)
-            off = ruled & (ts.place != Place.OWN)
             other = ts.place == Place.OTHER
             nowhere = ts.place == Place.NOWHERE
+            off = other | nowhere  # `offroad.offroad_mask`'s rule: MIDBLOCK is on a crossing
             midblock = ts.place == Place.MIDBLOCK
-            off &= ~midblock
             agent_ruled = ruled.any(axis=1)
             cols = (ruled.sum(1), off.sum(1), other.sum(1), nowhere.sum(1), midblock.sum(1),
                     agent_ruled, off.any(1), other.any(1), nowhere.any(1), midblock.any(1))
