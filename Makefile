@@ -13,7 +13,7 @@ install:
 	$(PIP_INSTALL)
 
 demo: install
-	$(PY) -m wm_bench.demo
+	$(PY) -m wm_bench.cli.demo
 	$(PY) closedloop.py planner=rvo model=cv
 
 test: install

@@ -26,6 +26,7 @@ import json  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
+from wm_bench.conf import CONF_DIR  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 from _machine import machine  # noqa: E402  (bench/ is on sys.path when run as a script)
@@ -40,12 +41,12 @@ def bench_store(root: Path, episodes: int) -> Path:
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    from wm_bench.closedloop.generate import GenerateConfig, generate
+    from wm_bench.closedloop.collection.generate import GenerateConfig, generate
 
     maps = sorted(p.name.removesuffix(".net.xml") for p in SUMMIT.glob("*.net.xml"))
     if not maps:
         sys.exit(f"no SUMMIT networks in {SUMMIT}: pass --store")
-    with initialize_config_dir(version_base="1.3", config_dir=str(REPO / "conf")):
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):
         cfg = compose("generate", overrides=["data=demo", "data.name=bench_closedloop", f"data.maps=[{','.join(maps)}]",
                                               f"data.num_episodes={episodes}", "data.episodes_per_shard=4",
                                               f"data.map_dirs=[{SUMMIT}]"])
@@ -61,7 +62,7 @@ def run_model(model: str, store: Path, split: str, episodes: int, rerun: bool) -
     from wm_bench.models.registry import register_resolvers
 
     register_resolvers()
-    with initialize_config_dir(version_base="1.3", config_dir=str(REPO / "conf")):
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):
         cfg = compose("closedloop", overrides=["planner=rvo", f"model={model}", f"split={split}",
                                                f"rerun.enabled={str(rerun).lower()}"])
     cfg = run_config(OmegaConf.to_container(cfg, resolve=True))
@@ -70,7 +71,8 @@ def run_model(model: str, store: Path, split: str, episodes: int, rerun: bool) -
         t0 = time.perf_counter()
         summary = run_closed_loop({**cfg, "max_episodes": episodes}, store, Path(tmp) / "run", progress=False)
         wall = time.perf_counter() - t0
-        from wm_bench.closedloop.runner import episode_ids, read_results
+        from wm_bench.closedloop.runner import episode_ids
+        from wm_bench.closedloop.summary import read_results
         from wm_bench.data.store import ScenarioStore
 
         rows = read_results(Path(tmp) / "run", episode_ids(ScenarioStore(store), split, episodes))

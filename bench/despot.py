@@ -37,7 +37,7 @@ TARGETS = {"cv_protocol": 3000.0, "cv_kernel": 10000.0}
 
 
 def run_mode(predictor, kernel: str, states: list, node_cap: int) -> dict:
-    from wm_bench.closedloop.despot import DespotPlanner
+    from wm_bench.closedloop.planning.despot import DespotPlanner
 
     planner = DespotPlanner(predictor, node_cap=node_cap, kernel=kernel)
     import dataclasses
@@ -79,7 +79,7 @@ def main() -> None:
     torch.set_num_threads(1)
     from wm_bench.models.cv import ConstantVelocity
 
-    from wm_bench.closedloop.profile import planning_contexts
+    from wm_bench.closedloop.planning.profile import planning_contexts
 
     states = planning_contexts(args.states)
     cv = ConstantVelocity(frame_dt=0.3, obs_len=20, fut_len=30, num_modes=1, windows=[20])

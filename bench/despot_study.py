@@ -24,6 +24,7 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+from wm_bench.conf import CONF_DIR  # noqa: E402
 
 from _machine import machine  # noqa: E402  (bench/ is on sys.path when run as a script)
 
@@ -46,7 +47,7 @@ def _config(model: str, experiment: str, tick: int | None, args: argparse.Namesp
             f"episode.time_limit={args.time_limit}"]
     if tick is not None:
         over.append(f"tick_rate={tick}")
-    with initialize_config_dir(version_base="1.3", config_dir=str(REPO / "conf")):
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):
         cfg = compose("closedloop", overrides=over)
     return run_config(OmegaConf.to_container(cfg, resolve=True))
 
@@ -76,7 +77,8 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "despot_study.json")
     args = ap.parse_args()
     os.chdir(REPO)
-    from wm_bench.closedloop.runner import episode_ids, read_results, run_closed_loop
+    from wm_bench.closedloop.runner import episode_ids, run_closed_loop
+    from wm_bench.closedloop.summary import read_results
     from wm_bench.data.store import ScenarioStore
     from wm_bench.exec import make_executor
     from wm_bench.metrics.summary import bootstrap_ci

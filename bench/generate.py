@@ -20,6 +20,7 @@ import platform
 import sys
 import tempfile
 import time
+from wm_bench.conf import CONF_DIR
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -33,15 +34,16 @@ def load_preset(name: str, overrides: list[str]):
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    from wm_bench.closedloop.generate import GenerateConfig
+    from wm_bench.closedloop.collection.generate import GenerateConfig
 
-    with initialize_config_dir(version_base="1.3", config_dir=str(REPO / "conf")):
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):
         cfg = compose("generate", overrides=[f"data={name}", *overrides])
     return GenerateConfig.from_dict(OmegaConf.to_container(cfg.data, resolve=True))
 
 
 def measure(cfg, workers: int, tmp: Path) -> dict:
-    from wm_bench.closedloop.generate import import_attr, generate, load_map, warm_simulator
+    from wm_bench.closedloop.collection.generate import generate, load_map, warm_simulator
+    from wm_bench.sim.registry import params_loader_named, simulator_named
     from wm_bench.data.store import ScenarioStore, StoreWriter
     from wm_bench.exec import make_executor
 
@@ -51,8 +53,8 @@ def measure(cfg, workers: int, tmp: Path) -> dict:
     graphs = [load_map(m, cfg.map_dirs) for m in cfg.maps]
     for g in graphs:
         writer.write_map(g)
-    params = import_attr(cfg.params_loader)(dict(cfg.sim) or None)
-    warm_simulator(graphs[0], params, import_attr(cfg.simulator), cfg.collect.frame_dt)
+    params = params_loader_named(cfg.params_loader)(dict(cfg.sim) or None)
+    warm_simulator(graphs[0], params, simulator_named(cfg.simulator), cfg.collect.frame_dt)
     shard_s = []
     t0 = time.perf_counter()
     with make_executor("local", workers) as ex:

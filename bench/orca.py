@@ -23,14 +23,14 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from wm_bench.closedloop.gamma import (
+from wm_bench.sim.gamma import (
     GammaFlags,
     box_corners,
     gamma_kernel,
     gamma_velocities,
     load_gamma_params,
 )
-from wm_bench.closedloop.orca import orca_step
+from wm_bench.sim.orca import orca_step
 
 DT = 1.0 / 40.0  # GAMMA loop rate in sim time (protocol 2.6)
 ROOT = Path(__file__).resolve().parents[1]

@@ -18,6 +18,7 @@ import json
 import platform
 import sys
 import time
+from wm_bench.conf import CONF_DIR
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -36,7 +37,7 @@ def model_config(name: str) -> dict:
     from wm_bench.models.registry import register_resolvers
 
     register_resolvers()
-    with initialize_config_dir(version_base="1.3", config_dir=str(REPO / "conf")):
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):
         return OmegaConf.to_container(compose("train", overrides=[f"model={name}"]).model, resolve=True)
 
 

@@ -30,10 +30,10 @@ from pathlib import Path  # noqa: E402
 import numba  # noqa: E402
 import numpy as np  # noqa: E402
 
-from wm_bench.closedloop.gamma import box_corners, gamma_velocities  # noqa: E402
-from wm_bench.closedloop.params import load_sim_params  # noqa: E402
-from wm_bench.closedloop.sim import Simulator  # noqa: E402
-from wm_bench.closedloop.world import F_HEADING, F_LENGTH, F_VX, F_VY, F_WIDTH, F_X, F_Y, I_KIND  # noqa: E402
+from wm_bench.sim.gamma import box_corners, gamma_velocities  # noqa: E402
+from wm_bench.sim.params import load_sim_params  # noqa: E402
+from wm_bench.sim.simulator import Simulator  # noqa: E402
+from wm_bench.sim.world import F_HEADING, F_LENGTH, F_VX, F_VY, F_WIDTH, F_X, F_Y, I_KIND  # noqa: E402
 from wm_bench.data.maps.builtin import BUILTIN, builtin_map  # noqa: E402
 from wm_bench.data.maps.sumo import read_sumo_net  # noqa: E402
 from _machine import machine  # noqa: E402  (bench/ is on sys.path when run as a script)

@@ -32,6 +32,44 @@ def realdata() -> Path:
 
 @pytest.fixture(scope="session")
 def summit_maps(realdata: Path) -> dict[str, Path]:
-    """The four SUMMIT networks by name."""
+    """The SUMMIT networks by name (six: beijing, chandni_chowk, highway, magic, meskel_square, shi_men_er_lu)."""
     folder = realdata / "summit_maps"
     return {p.name.removesuffix(".net.xml"): p for p in sorted(folder.glob("*.net.xml"))}
+
+
+# The simulator's fixtures (parameters, maps, a session-wide numba warm-up), for tests/sim and
+# tests/closedloop. Compiling the kernels takes about a minute on these machines; numba caches them
+# on disk (`cache=True`), so only the first run of the suite pays it. `warm_sim` runs every kernel
+# once (init, spawn, step, lane changes, snapshot/resume, scripted placement).
+from wm_bench.data.maps.builtin import builtin_map  # noqa: E402
+from wm_bench.data.maps.lane_graph import LaneGraph  # noqa: E402
+from wm_bench.sim.params import SimParams, load_sim_params  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def sim_params() -> SimParams:
+    return load_sim_params()
+
+
+@pytest.fixture(scope="session")
+def four_way() -> LaneGraph:
+    return builtin_map("builtin_4way")
+
+
+@pytest.fixture(scope="session")
+def straight() -> LaneGraph:
+    return builtin_map("builtin_straight")
+
+
+@pytest.fixture(scope="session")
+def warm_sim(four_way: LaneGraph, sim_params: SimParams) -> None:
+    from wm_bench.sim.scene import place_agent, place_ego
+    from wm_bench.sim.simulator import Simulator
+
+    sim = Simulator(four_way, sim_params, seed=0)
+    sim.step(3)
+    Simulator.from_state(four_way, sim_params, sim.snapshot("warm", 0)).step(1)
+    scripted = Simulator.empty(four_way, sim_params, seed=0, ego_policy="constant_velocity")
+    place_ego(scripted, 0, 0.0, 1.0)
+    place_agent(scripted, "car", 1, 0.0)
+    scripted.step(1)

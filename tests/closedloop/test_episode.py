@@ -6,12 +6,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from wm_bench.closedloop.collect import observed_ranked
+from wm_bench.sim.observe import observed_ranked
 from wm_bench.closedloop.episode import EpisodeConfig, run_episode, run_world
-from wm_bench.closedloop.history import History
-from wm_bench.closedloop.planners.logging import LoggingPlanner
-from wm_bench.closedloop.planners.rvo import RVOPlanner
-from wm_bench.closedloop.sim import Simulator
+from wm_bench.closedloop.planning.history import History
+from wm_bench.closedloop.planning.logging import LoggingPlanner
+from wm_bench.closedloop.planning.rvo import RVOPlanner
+from wm_bench.sim.simulator import Simulator
 from wm_bench.models.cv import ConstantVelocity
 
 from tests.closedloop._toy_predictors import NaNs
@@ -94,9 +94,9 @@ def test_nan_prediction_fails_the_episode_with_its_reason(cl_store, sim_params) 
 def _crossing_scene(four_way, ego_speed: float = 5.0, pedestrian: bool = True) -> Simulator:
     """The ego on arm 0 (y = 1.8, heading -x) toward the crossing at x = 13.5, a pedestrian walking
     across it (walk line 1, +y, 1 m/s) so that, at constant speeds, both reach the ego's lane together."""
-    from wm_bench.closedloop.scene import place_agent, place_ego
+    from wm_bench.sim.scene import place_agent, place_ego
 
-    from wm_bench.closedloop.params import load_sim_params
+    from wm_bench.sim.params import load_sim_params
 
     params = load_sim_params({"num_cars": 0, "num_bikes": 0, "num_peds": 1})  # nothing spawns beside it
     sim = Simulator.empty(four_way, params, seed=0, ego_policy="external")

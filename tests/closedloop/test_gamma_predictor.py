@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from wm_bench.closedloop.gamma_predictor import GammaPredictor
 from wm_bench.data.types import ObjectType
 from wm_bench.models.protocol import Observation
-from wm_bench.models.registry import build_predictor
+from wm_bench.models.registry import UnknownModelKey, build_predictor
 
 
 def _obs(xy0: np.ndarray, vel: np.ndarray, types: list[int]) -> Observation:
@@ -38,3 +39,11 @@ def test_head_on_agents_avoid_each_other_where_cv_would_collide() -> None:
     cv_gap = np.hypot(*((xy0[0] + vel[0] * 0.3 * np.arange(1, 31)[:, None]) -
                         (xy0[1] + vel[1] * 0.3 * np.arange(1, 31)[:, None])).T)
     assert cv_gap.min() < 0.5 and gap.min() > 0.5
+
+
+def test_an_unknown_key_is_an_error_naming_the_keys_gamma_takes() -> None:
+    with pytest.raises(UnknownModelKey, match=r"model 'gamma' .*'substep' \(did you mean 'substeps'\?\).*"
+                                              r"constructor's keys \[params_path, substeps\]"):
+        build_predictor({"name": "gamma", "substep": 2}, frame_dt=0.3, obs_len=20, fut_len=30)
+    with pytest.raises(TypeError, match="substep"):  # no **unused swallows it any more
+        GammaPredictor(frame_dt=0.3, substep=2)

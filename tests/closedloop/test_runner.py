@@ -14,9 +14,10 @@ from tests.closedloop import _toy_predictors
 from wm_bench.data.episode_log import EpisodeLog, list_episodes
 from wm_bench.closedloop.runner import run_closed_loop, run_config
 from wm_bench.models.registry import register_resolvers
+from wm_bench.conf import CONF_DIR
 
 register_resolvers()
-CONF = Path(__file__).resolve().parents[2] / "conf"
+CONF = CONF_DIR
 
 
 def _cfg(*overrides: str) -> dict:

@@ -22,6 +22,7 @@ from wm_bench.models.checkpoint import CheckpointNotFound, find_checkpoint, load
 from wm_bench.models.protocol import observation_from_scenarios
 from wm_bench.models.registry import register_resolvers
 from wm_bench.models.training import train
+from wm_bench.conf import CONF_DIR
 
 from tests.models._store import write_store
 
@@ -45,7 +46,7 @@ def store(tmp_path_factory) -> Path:
 
 def compose_train(store: Path, runs: Path, *overrides: str):
     register_resolvers()
-    with initialize_config_dir(version_base="1.3", config_dir=str(REPO / "conf")):
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):
         return compose("train", overrides=[f"store={store}", f"runs_root={runs}", "progress=none",
                                            "trainer.enable_model_summary=false", "trainer.max_epochs=1",
                                            "trainer.limit_train_batches=2", "trainer.log_every_n_steps=1",
@@ -74,7 +75,7 @@ def test_learned_model_logs_checkpoints_and_resumes(store, tmp_path):
     summary = json.loads((first.run_dir / "train_summary.json").read_text())
     assert summary["frame_dt"] == 0.3 and summary["fut_len"] == 30 and summary["best"] == str(first.best)
     assert first.module.model.val_losses and len(first.module.model.val_losses) == 2  # the schedule hook
-    ckpt = torch.load(first.best, weights_only=False)
+    ckpt = torch.load(first.best, weights_only=True)  # tensors and plain values only
     assert ckpt["hyper_parameters"]["model"]["_target_"].endswith("ToyLinear")
     assert ckpt["wm_bench"]["frame_dt"] == 0.3 and ckpt["wm_bench"]["kind"] == "learned"
     # resume=true in a new run folder continues the newest run of the model
@@ -221,7 +222,7 @@ def test_fresh_directory_builds_the_demo_store_trains_and_evaluates(tmp_path):
 
 
 def test_a_missing_store_other_than_the_demo_is_an_error(tmp_path):
-    from wm_bench.entry import ensure_store
+    from wm_bench.cli.entry import ensure_store
     from wm_bench.errors import DataError
 
     with pytest.raises(DataError, match="no scenario store.*generate.py data="):

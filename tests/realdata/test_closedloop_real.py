@@ -7,12 +7,13 @@ import numpy as np
 from omegaconf import OmegaConf
 
 from wm_bench.closedloop.episode import EpisodeConfig, run_episode
-from wm_bench.closedloop.from_tracks import state_from_tracks
-from wm_bench.closedloop.generate import REPO_ROOT, GenerateConfig, generate
-from wm_bench.closedloop.params import load_sim_params
-from wm_bench.closedloop.planners.logging import LoggingPlanner
-from wm_bench.closedloop.planners.rvo import RVOPlanner
-from wm_bench.closedloop.sim import Simulator
+from wm_bench.sim.from_tracks import state_from_tracks
+from wm_bench.closedloop.collection.generate import GenerateConfig, generate
+from wm_bench.conf import CONF_DIR
+from wm_bench.sim.params import load_sim_params
+from wm_bench.closedloop.planning.logging import LoggingPlanner
+from wm_bench.closedloop.planning.rvo import RVOPlanner
+from wm_bench.sim.simulator import Simulator
 from wm_bench.data.importers import read_av2_map, read_av2_scenario
 from wm_bench.data.store import ScenarioStore
 from wm_bench.metrics.driving import driving_metrics
@@ -21,7 +22,7 @@ from wm_bench.models.cv import ConstantVelocity
 
 
 def test_closed_loop_on_a_summit_network(summit_maps, tmp_path):
-    data = OmegaConf.to_container(OmegaConf.load(REPO_ROOT / "conf" / "data" / "demo.yaml"), resolve=True)
+    data = OmegaConf.to_container(OmegaConf.load(CONF_DIR / "data" / "demo.yaml"), resolve=True)
     data.update(name="cl_beijing", maps=[str(summit_maps["beijing"])], num_episodes=1, episodes_per_shard=1,
                 episode_s=24.0)
     generate(GenerateConfig.from_dict(data), tmp_path / "store", progress=False)

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
-from wm_bench.closedloop.generate import REPO_ROOT, GenerateConfig, generate
+from wm_bench.closedloop.collection.generate import GenerateConfig, generate
+from wm_bench.conf import CONF_DIR
 from wm_bench.data.store import ScenarioStore
 from wm_bench.data.types import Category
 
@@ -21,7 +22,7 @@ def test_generation_on_a_summit_network_given_by_path(summit_maps, tmp_path, nam
     net = tmp_path / "nets" / f"my_{name}.net.xml"
     net.parent.mkdir()
     shutil.copy(summit_maps[name], net)
-    data = OmegaConf.to_container(OmegaConf.load(REPO_ROOT / "conf" / "data" / "demo.yaml"), resolve=True)
+    data = OmegaConf.to_container(OmegaConf.load(CONF_DIR / "data" / "demo.yaml"), resolve=True)
     data.update(name=f"t_{name}", maps=[str(net)], num_episodes=2, episodes_per_shard=2, episode_s=24.0,
                 window={**data["window"], "min_separation": 10})
     summary = generate(GenerateConfig.from_dict(data), tmp_path / "store", progress=False)

@@ -24,11 +24,13 @@ from typing import Any
 
 import numpy as np
 
-from wm_bench.closedloop.collect import observed_ranked, steps_per_frame
+from wm_bench.sim.observe import observed_ranked
+from wm_bench.sim.params import steps_per_frame
+from wm_bench.sim.scene import ego_overlaps
 from wm_bench.data.episode_log import EpisodeLog, empty_table, typed
-from wm_bench.closedloop.history import History
-from wm_bench.closedloop.planners.base import PlanContext, PredictorFailure
-from wm_bench.closedloop.world import EGO, I_PATH_LEN
+from wm_bench.closedloop.planning.history import History
+from wm_bench.closedloop.planning.base import PlanContext, PredictorFailure
+from wm_bench.sim.world import EGO, I_PATH_LEN
 from wm_bench.data.maps.lane_graph import LaneGraph
 from wm_bench.data.scenario import Scenario, SimState
 
@@ -72,26 +74,12 @@ def _concat(parts: list[dict[str, np.ndarray]], name: str) -> Any:
     return typed(name, {k: np.concatenate([p[k] for p in parts]) for k in parts[0]})
 
 
-def ego_overlaps(wf: Any, grow: float) -> np.ndarray:
-    """[M] bool over the rows of a `WorldFrame`: the ego's box grown by `grow` m overlaps the
-    agent's (the ego's own row is False)."""
-    from wm_bench.metrics.driving import ego_box_hits
-
-    e = wf.ego_row
-    others = np.flatnonzero(np.arange(wf.agent_id.size) != e)
-    out = np.zeros(wf.agent_id.size, bool)
-    out[others] = ego_box_hits(np.array([wf.x[e], wf.y[e]]), float(wf.heading[e]), float(wf.length[e]),
-                               float(wf.width[e]), np.stack([wf.x[others], wf.y[others]], -1), wf.heading[others],
-                               wf.length[others], wf.width[others], grow)
-    return out
-
-
 def run_episode(scenario: Scenario, state: SimState, graph: LaneGraph, params: Any, planner: Any,
                 cfg: EpisodeConfig, *, seed: int = 0, episode_id: str | None = None,
                 simulator: Any = None, budget: Any = None) -> EpisodeLog:
     """Run one episode from a scenario and its stored simulator state (see the module docstring)."""
     if simulator is None:
-        from wm_bench.closedloop.sim import Simulator as simulator
+        from wm_bench.sim.simulator import Simulator as simulator
     if hasattr(planner, "reset"):
         planner.reset(scenario, state)
     sim = simulator.from_state(graph, params, state, ego_policy=planner.ego_policy)

@@ -18,9 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
+import wm_bench.jitcache  # noqa: F401  (before any @njit: caches keyed on all numba sources)
 from numba import njit
 
-from wm_bench.closedloop.gamma import AgentKind, gamma_kernel, load_gamma_params
+from wm_bench.sim.gamma import AgentKind, gamma_kernel, load_gamma_params
 from wm_bench.data.types import ObjectType
 from wm_bench.metrics.collisions import DEFAULT_EXTENT
 from wm_bench.models.protocol import Observation, Prediction
@@ -42,7 +43,7 @@ class GammaPredictor:
     num_modes = 1
 
     def __init__(self, frame_dt: float, obs_len: int = 20, fut_len: int = 30, substeps: int = 3,
-                 params_path: str | Path | None = None, **unused: object) -> None:
+                 params_path: str | Path | None = None) -> None:
         self.frame_dt, self.obs_len, self.fut_len, self.substeps = float(frame_dt), obs_len, fut_len, int(substeps)
         self.params = load_gamma_params(params_path) if params_path else load_gamma_params()
 

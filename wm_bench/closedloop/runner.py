@@ -22,10 +22,12 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any, Callable, NamedTuple
 
+from wm_bench.closedloop.collection.store_config import sim_params_of, store_driver
 from wm_bench.closedloop.episode import EpisodeConfig, run_episode
+from wm_bench.closedloop.planning.budget import budget_config
+from wm_bench.closedloop.planning.registry import build_planner
+from wm_bench.closedloop.summary import RESULT_KEYS, write_summary
 from wm_bench.data.episode_log import list_episodes
-
-RESULT_KEYS = ("end_reason", "failed", "n_steps", "sim_time_s", "wall_s")
 
 
 @dataclass(frozen=True)
@@ -34,39 +36,6 @@ class EpisodeTask:
     scenario_id: str
     out: str           # the run folder
     cfg_json: str      # the run config (JSON: cheap to pickle, the worker's cache key)
-
-
-def build_planner(planner_cfg: dict[str, Any], predictor: Any, driver: dict[str, Any] | None = None) -> Any:
-    """The planner of a config; `driver`: the store's planner-driven logging policy (planner=logging)."""
-    from wm_bench.closedloop.planners.logging import LoggingPlanner
-    from wm_bench.closedloop.planners.rvo import RVOPlanner
-
-    kind = planner_cfg["name"]
-    kwargs = {k: v for k, v in planner_cfg.items() if k != "name"}
-    if kind == "logging":
-        return LoggingPlanner(predictor, driver=driver, **kwargs)
-    if kind == "rvo":
-        return RVOPlanner(predictor, **kwargs)
-    if kind == "despot":
-        from wm_bench.closedloop.despot import DespotPlanner
-
-        return DespotPlanner(predictor, **kwargs)
-    raise ValueError(f"planner={kind!r}: expected logging | rvo | despot")
-
-
-def sim_params_of(store: Any) -> tuple[Any, Any, bool]:
-    """(SimParams, Simulator class, whether conf/sim still gives the parameters the store was generated with)."""
-    from wm_bench.closedloop.generate import CONFIG_FILE, import_attr, params_digest
-    from wm_bench.closedloop.params import load_sim_params
-    from wm_bench.closedloop.sim import Simulator
-
-    path = Path(store.root) / CONFIG_FILE
-    if not path.exists():
-        return load_sim_params(), Simulator, False
-    gen = json.loads(path.read_text())
-    params = import_attr(gen.get("params_loader", "wm_bench.closedloop.params:load_sim_params"))(gen["sim"] or None)
-    simulator = import_attr(gen.get("simulator", "wm_bench.closedloop.sim:Simulator"))
-    return params, simulator, params_digest(params) == gen.get("sim_params_sha256")
 
 
 class _Worker(NamedTuple):
@@ -101,16 +70,6 @@ def _worker(root: str, cfg_json: str) -> _Worker:
                    make_budget(cfg))
 
 
-def store_driver(store: Any) -> dict[str, Any] | None:
-    """The planner-driven logging policy a store was collected with (None: the ego was a GAMMA agent)."""
-    from wm_bench.closedloop.generate import CONFIG_FILE
-
-    path = Path(store.root) / CONFIG_FILE
-    if not path.exists():
-        return None
-    return json.loads(path.read_text()).get("collect", {}).get("ego_planner")
-
-
 def run_task(task: EpisodeTask) -> dict[str, Any]:
     """Run, score, record and write one episode; returns its result row."""
     from wm_bench.evaluation import json_safe
@@ -122,7 +81,7 @@ def run_task(task: EpisodeTask) -> dict[str, Any]:
     scenario = store.load(task.scenario_id)
     state = store.sim_state(task.scenario_id)
     if state is None:
-        from wm_bench.closedloop.from_tracks import state_from_tracks
+        from wm_bench.sim.from_tracks import state_from_tracks
 
         state, scenario, placed = state_from_tracks(scenario, store.map(scenario.map_id), params, simulator,
                                                     seed=int(cfg["seed"]))
@@ -154,20 +113,9 @@ def run_task(task: EpisodeTask) -> dict[str, Any]:
     return {"episode_id": log.episode_id, **{k: log.meta[k] for k in RESULT_KEYS}, **log.meta["metrics"]}
 
 
-def budget_config(cfg: dict[str, Any]) -> Any:
-    """The run's `budget.BudgetConfig`: the experiment's, or for DESPOT without one the release's time
-    per move at the run's tick rate (an anytime search needs a stopping rule)."""
-    from wm_bench.closedloop.budget import BudgetConfig
-
-    bcfg = BudgetConfig.from_dict(cfg.get("budget"))
-    if bcfg.kind == "none" and cfg["planner"]["name"] == "despot":
-        bcfg = BudgetConfig(kind="time", tick_rate=float(cfg.get("tick_rate") or 30.0), clock=bcfg.clock)
-    return bcfg
-
-
 def make_budget(cfg: dict[str, Any]) -> Any:
     """The run's per-step budget (None without one)."""
-    from wm_bench.closedloop.budget import StepBudget, load_profile
+    from wm_bench.closedloop.planning.budget import StepBudget, load_profile
 
     bcfg = budget_config(cfg)
     if bcfg.kind == "none":
@@ -246,21 +194,5 @@ def run_closed_loop(cfg: dict[str, Any], root: str | Path, out: str | Path, exec
             if on_episode:
                 on_episode(row)
     bar.close()
-    from wm_bench.closedloop.summary import write_summary
-
     return write_summary(cfg, store, ids, out, seconds=time.perf_counter() - t0, ran=len(tasks))
 
-
-def read_results(out: str | Path, ids: list[str] | None = None) -> list[dict[str, Any]]:
-    """Result rows (meta + metrics) of the finished episodes among `ids`, in `ids` order (None: all
-    of the run folder's, by id)."""
-    folders = {p.name: p for p in list_episodes(Path(out) / "episodes")}
-    rows = []
-    for sid in sorted(folders) if ids is None else ids:
-        if sid in folders:
-            meta = json.loads((folders[sid] / "meta.json").read_text())
-            init = str(meta.get("init", ""))
-            rows.append({"episode_id": sid, **{k: meta.get(k) for k in RESULT_KEYS},
-                         "init": "tracks" if init.startswith("tracks") else init,
-                         **meta.get("metrics", {})})
-    return rows

@@ -13,19 +13,21 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+from wm_bench.closedloop.collection.store_config import sim_params_of
+from wm_bench.closedloop.planning.budget import budget_config
+from wm_bench.data.episode_log import list_episodes
 from wm_bench.data.parquet_io import write_bytes_atomic
+from wm_bench.metrics.summary import markdown_table, summarize
 
 HEADLINE = ("collision_rate", "near_miss_rate", "avg_speed", "mean_jerk", "mean_min_ttc", "p_drive_fixed",
             "ade", "fde", "ade_predlen30", "fde_predlen30", "ade_obs20_closest_predlen30",
             "fde_obs20_closest_predlen30", "temporal_consistency_30", "predictor_ms", "realtime_factor")
+RESULT_KEYS = ("end_reason", "failed", "n_steps", "sim_time_s", "wall_s")
 NOT_METRICS = {"episode_id", "end_reason", "failed", "init", "n_steps"}
 
 
 def write_summary(cfg: dict[str, Any], store: Any, ids: list[str], out: Path, *, seconds: float,
                   ran: int) -> dict[str, Any]:
-    from wm_bench.closedloop.runner import read_results, sim_params_of
-    from wm_bench.metrics.summary import markdown_table, summarize
-
     rows = read_results(out, ids)
     ok = [r for r in rows if not r.get("failed")]
     keys = sorted({k for r in ok for k, v in r.items() if k not in NOT_METRICS and isinstance(v, (int, float))
@@ -60,8 +62,6 @@ def write_summary(cfg: dict[str, Any], store: Any, ids: list[str], out: Path, *,
 
 
 def _budget_line(cfg: dict[str, Any]) -> str:
-    from wm_bench.closedloop.runner import budget_config
-
     b = budget_config(cfg)
     clock = f"{b.clock} clock"
     if cfg.get("profile") and b.clock == "virtual":
@@ -75,3 +75,18 @@ def _budget_line(cfg: dict[str, Any]) -> str:
 
 def _plain(o: Any) -> Any:
     return o.item() if hasattr(o, "item") else str(o)
+
+
+def read_results(out: str | Path, ids: list[str] | None = None) -> list[dict[str, Any]]:
+    """Result rows (meta + metrics) of the finished episodes among `ids`, in `ids` order (None: all
+    of the run folder's, by id)."""
+    folders = {p.name: p for p in list_episodes(Path(out) / "episodes")}
+    rows = []
+    for sid in sorted(folders) if ids is None else ids:
+        if sid in folders:
+            meta = json.loads((folders[sid] / "meta.json").read_text())
+            init = str(meta.get("init", ""))
+            rows.append({"episode_id": sid, **{k: meta.get(k) for k in RESULT_KEYS},
+                         "init": "tracks" if init.startswith("tracks") else init,
+                         **meta.get("metrics", {})})
+    return rows

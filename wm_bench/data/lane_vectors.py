@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import wm_bench.jitcache  # noqa: F401  (before any @njit: caches keyed on all numba sources)
 from numba import njit
 
 from wm_bench.data.maps.lane_graph import LaneGraph

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from wm_bench.data.scenario import Scenario
+from wm_bench.geometry import box_corners  # noqa: F401  (re-exported: the collision tests use it)
 from wm_bench.data.types import Category, ObjectType
 
 # (length, width) in metres where a track has no extent. Typical sizes, chosen by us: a mid-size
@@ -32,16 +33,6 @@ DEFAULT_EXTENT: dict[int, tuple[float, float]] = {
 # left out of collision counts unless a caller passes them in `types`.
 ROAD_USER_TYPES = tuple(DEFAULT_EXTENT)
 _EPS = 1e-9  # m; overlaps thinner than this are contact, not collision (float noise on touching)
-
-
-def box_corners(xy: np.ndarray, heading: np.ndarray, length: np.ndarray, width: np.ndarray) -> np.ndarray:
-    """[N, 4, 2] corners (front-left, rear-left, rear-right, front-right) of boxes centred at
-    `xy` [N, 2] with `heading` [N] rad and full `length`, `width` [N] metres."""
-    c, s = np.cos(heading), np.sin(heading)
-    fwd = np.stack([c, s], -1) * (np.asarray(length) / 2)[..., None]
-    left = np.stack([-s, c], -1) * (np.asarray(width) / 2)[..., None]
-    signs = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], dtype=np.float64)
-    return xy[..., None, :] + signs[:, 0, None] * fwd[..., None, :] + signs[:, 1, None] * left[..., None, :]
 
 
 def boxes_overlap(xy_a: np.ndarray, heading_a: np.ndarray, length_a: np.ndarray, width_a: np.ndarray,

@@ -47,7 +47,8 @@ import shapely
 
 from wm_bench.data.episode_log import DenseTracks, dense_tracks
 from wm_bench.errors import ValidationError
-from wm_bench.metrics.collisions import DEFAULT_EXTENT, box_corners
+from wm_bench.geometry import box_polygons as _polygons, ego_box_hits  # noqa: F401  (ego_box_hits: part of this module's API)
+from wm_bench.metrics.collisions import DEFAULT_EXTENT
 
 if TYPE_CHECKING:
     from wm_bench.data.episode_log import EpisodeLog
@@ -63,11 +64,6 @@ FIXED_BOUNDS: dict[str, tuple[float, float]] = {"near_miss_rate": (0.0, 0.05), "
 _NORM_EPS = 1e-6
 
 
-def _polygons(xy: np.ndarray, heading: np.ndarray, length: np.ndarray, width: np.ndarray) -> np.ndarray:
-    """[N] shapely polygons of finite boxes (xy [N, 2], the rest [N])."""
-    return shapely.polygons(box_corners(xy, heading, length, width))
-
-
 def pair_hits(a: tuple[np.ndarray, ...], b: tuple[np.ndarray, ...], grow: float) -> np.ndarray:
     """[P] bool: box a[i] grown by `grow` intersects box b[i]; a, b = (xy [P, 2], heading, length,
     width [P]). A broad phase on the centre distance skips pairs that cannot touch (NaN included)."""
@@ -80,37 +76,6 @@ def pair_hits(a: tuple[np.ndarray, ...], b: tuple[np.ndarray, ...], grow: float)
         if grow:
             grown = shapely.buffer(grown, grow)
         hit[cand] = shapely.intersects(grown, _polygons(*(v[cand] for v in b)))
-    return hit
-
-
-def ego_box_hits(ego_xy: np.ndarray, ego_heading: float, ego_length: float, ego_width: float,
-                 exo_xy: np.ndarray, exo_heading: np.ndarray, exo_length: np.ndarray, exo_width: np.ndarray,
-                 grow: float) -> np.ndarray:
-    """[M] bool: the ego's full-size box buffered by `grow` metres (negative shrinks) intersects each
-    exo full-size box.
-
-    Args:
-        ego_xy: [2] centre; ego_heading rad; ego_length, ego_width full extents, metres.
-        exo_xy: [M, 2]; exo_heading, exo_length, exo_width: [M].
-
-    Exo boxes with any NaN input are False (so is everything for a NaN ego).
-    """
-    exo_xy = np.asarray(exo_xy, np.float64).reshape(-1, 2)
-    m = exo_xy.shape[0]
-    hit = np.zeros(m, bool)
-    ego = (np.asarray(ego_xy, np.float64).reshape(1, 2), *(np.array([v], np.float64)
-                                                         for v in (ego_heading, ego_length, ego_width)))
-    if m == 0 or not all(np.isfinite(v).all() for v in ego):
-        return hit
-    exo = (exo_xy, *(np.broadcast_to(np.asarray(v, np.float64), (m,)) for v in (exo_heading, exo_length, exo_width)))
-    half = (np.hypot(ego[2], ego[3]) + np.hypot(exo[2], exo[3])) / 2 + max(grow, 0.0)
-    cand = np.flatnonzero((np.hypot(*(exo_xy - ego[0]).T) < half) & np.isfinite(exo[1]))
-    if cand.size:
-        poly = _polygons(*ego)[0]
-        if grow:
-            poly = shapely.buffer(poly, grow)
-        shapely.prepare(poly)
-        hit[cand] = shapely.intersects(poly, _polygons(*(v[cand] for v in exo)))
     return hit
 
 

@@ -13,9 +13,8 @@ term is older minus newer velocity) and the velocity is never updated, so every 
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
+import wm_bench.jitcache  # noqa: F401  (before any @njit: caches keyed on all numba sources)
 from numba import njit
 
 from wm_bench.models.cv import WINDOWS, AnalyticPredictor, window_stats
@@ -72,8 +71,7 @@ class ConstantAcceleration(AnalyticPredictor):
     name = "ca"
 
     def __init__(self, frame_dt: float, obs_len: int = 20, fut_len: int = 30, num_modes: int = 6,
-                 windows: tuple[int, ...] | list[int] = WINDOWS, ca_release_quirk: bool = False,
-                 **unused: Any) -> None:
+                 windows: tuple[int, ...] | list[int] = WINDOWS, ca_release_quirk: bool = False) -> None:
         super().__init__(frame_dt, obs_len, fut_len, num_modes, windows)
         self.ca_release_quirk = bool(ca_release_quirk)
         self.rollout_kernel = ca_rollout_release if self.ca_release_quirk else ca_rollout

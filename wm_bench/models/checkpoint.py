@@ -3,10 +3,19 @@
 `train.py` writes ``<runs_root>/<model>/<timestamp>/checkpoints/{best,last}.ckpt`` (runs_root =
 ``outputs/train`` under the working directory). ``ckpt=auto`` is the newest ``best.ckpt`` (else
 ``last.ckpt``) of that model; none is an error that names the command that makes one.
+
+Every load is ``weights_only``: torch's restricted unpickler, which rebuilds tensors, numbers,
+strings, lists, tuples and dicts and nothing else, so that a checkpoint file cannot run code when
+it is read. A train.py checkpoint holds nothing else (`PredictorModule.on_save_checkpoint` turns
+the hyper-parameters into plain values); a file that needs any other object is refused
+(`CheckpointRefused`, naming the file and the object).
 """
 
 from __future__ import annotations
 
+import pickle
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +28,50 @@ BEST, LAST = "best.ckpt", "last.ckpt"
 
 class CheckpointNotFound(DataError):
     """No checkpoint where one was expected (the message names the command that writes one)."""
+
+
+class CheckpointRefused(DataError):
+    """A checkpoint whose pickle needs objects other than tensors and plain values: refused unread,
+    because unpickling them could run code."""
+
+
+def _refusal_reason(path: str | Path, message: str) -> str:
+    """What the weights-only unpickler refused: the file's globals other than the allowed ones
+    (a scan of the pickle, nothing run), else the line of torch's message that names the object."""
+    import torch
+
+    try:
+        unsafe = torch.serialization.get_unsafe_globals_in_checkpoint(str(path))
+    except Exception:  # noqa: BLE001 - not a zip checkpoint, unreadable: fall back on torch's message
+        unsafe = []
+    if unsafe:
+        return f"its pickle needs {', '.join(unsafe)}"
+    lines = [ln.strip() for ln in message.splitlines() if ln.strip()]
+    for ln in lines:
+        if "GLOBAL" in ln or "WeightsUnpickler error" in ln:
+            return ln.rstrip(".")
+    return lines[-1].rstrip(".") if lines else "torch's weights-only unpickler refused it"
+
+
+@contextmanager
+def refusing_unsafe(path: str | Path) -> Iterator[None]:
+    """Turn the weights-only unpickler's refusal of the checkpoint at `path` into `CheckpointRefused`."""
+    try:
+        yield
+    except pickle.UnpicklingError as exc:
+        raise CheckpointRefused(
+            f"refused to load the checkpoint: {_refusal_reason(path, str(exc))}, objects other than tensors and "
+            f"plain values, whose unpickling could run code", file=str(path),
+            expected="a checkpoint written by train.py: tensors, numbers, strings, lists, tuples and dicts; "
+                     "nothing of this file was executed") from None
+
+
+def load_checkpoint(path: str | Path, map_location: Any = "cpu") -> dict[str, Any]:
+    """The raw checkpoint dict at `path`, read with torch's weights-only unpickler (see the module doc)."""
+    import torch
+
+    with refusing_unsafe(path):
+        return torch.load(str(path), map_location=map_location, weights_only=True)
 
 
 def run_checkpoints(runs_root: str | Path, model_name: str, which: str = "best") -> list[Path]:
@@ -68,7 +121,8 @@ def load_module(path: str | Path, map_location: Any = "cpu") -> Any:
 
     with warnings.catch_warnings():  # analytic models have no parameters, and that is fine
         warnings.filterwarnings("ignore", message=".*contains no parameters.*")
-        module = PredictorModule.load_from_checkpoint(str(path), map_location=map_location, weights_only=False)
+        with refusing_unsafe(path):
+            module = PredictorModule.load_from_checkpoint(str(path), map_location=map_location, weights_only=True)
     return module.eval()
 
 

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 import torch
+import wm_bench.jitcache  # noqa: F401  (before any @njit: caches keyed on all numba sources)
 from numba import njit
 
 from wm_bench.models.protocol import Observation, Prediction, check_compatible, sort_modes
@@ -96,7 +97,7 @@ class AnalyticPredictor(torch.nn.Module):
     kind = "analytic"
 
     def __init__(self, frame_dt: float, obs_len: int = 20, fut_len: int = 30, num_modes: int = 6,
-                 windows: tuple[int, ...] | list[int] = WINDOWS, **unused: Any) -> None:
+                 windows: tuple[int, ...] | list[int] = WINDOWS) -> None:
         super().__init__()
         self.windows = tuple(int(w) for w in windows)
         if len(self.windows) != num_modes or min(self.windows, default=0) < 1:

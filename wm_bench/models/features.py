@@ -35,6 +35,7 @@ from typing import NamedTuple
 import math
 
 import numpy as np
+import wm_bench.jitcache  # noqa: F401  (before any @njit: caches keyed on all numba sources)
 from numba import njit
 
 SOCIAL_FEATURES = ("min_distance_front", "min_distance_back", "num_neighbors")

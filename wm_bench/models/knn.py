@@ -27,6 +27,7 @@ selection among the observation's rows of the same scene, so training and infere
 
 from __future__ import annotations
 
+import inspect
 from typing import Any
 
 import numpy as np
@@ -66,7 +67,7 @@ class KNearestNeighbors(torch.nn.Module):
                  social: bool = False, knn_exact: bool = False, standardize: bool = False,
                  probabilities: str = "uniform", index_cells: int = 0, index_probes: int = 0,
                  coarse_dims: int = 24, shortlist: int = 8, target_recall: float = 0.9, neighbor_radius: float = 50.0, max_neighbors: int = 32,
-                 social_params: dict | None = None, seed: int = 0, **unused: Any) -> None:
+                 social_params: dict | None = None, seed: int = 0) -> None:
         super().__init__()
         if probabilities not in ("uniform", "distance"):
             raise ValueError(f"probabilities {probabilities!r} is not 'uniform' or 'distance'")
@@ -294,3 +295,10 @@ class SocialKNN(KNearestNeighbors):
     def __init__(self, frame_dt: float, obs_len: int = 20, fut_len: int = 30, num_modes: int = 6,
                  social: bool = True, **hparams: Any) -> None:
         super().__init__(frame_dt, obs_len, fut_len, num_modes, social=social, **hparams)
+
+
+# S-KNN takes KNN's keywords (social defaulting to True): say so in its signature, so that the
+# registry checks an sknn config's keys against them instead of passing anything to **hparams.
+_knn_signature = inspect.signature(KNearestNeighbors.__init__)
+SocialKNN.__init__.__signature__ = _knn_signature.replace(  # type: ignore[attr-defined]
+    parameters=[p.replace(default=True) if p.name == "social" else p for p in _knn_signature.parameters.values()])

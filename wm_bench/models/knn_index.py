@@ -25,6 +25,7 @@ order is reproducible and nearest-first.
 from __future__ import annotations
 
 import numpy as np
+import wm_bench.jitcache  # noqa: F401  (before any @njit: caches keyed on all numba sources)
 from numba import njit
 
 PROBES = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048)

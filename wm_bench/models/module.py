@@ -15,12 +15,16 @@ and definitions of `wm_bench.metrics.prediction`), plus ``val/loss`` for learned
 
 The checkpoint's hyper_parameters carry the model config and frame_dt / obs_len / fut_len /
 sample overrides, so `load_from_checkpoint` rebuilds the same model; buffers whose size is known
-only after fitting are resized to the checkpoint's before loading.
+only after fitting are resized to the checkpoint's before loading. They are saved as plain values
+(`plain_values`: dicts, lists, tuples, numbers, strings), which torch's weights-only unpickler
+reads, so checkpoints load with ``weights_only=True`` (`wm_bench.models.checkpoint`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import enum
+import os
 from collections.abc import Mapping
 from typing import Any
 
@@ -40,6 +44,41 @@ def sample_config_of(model: Any, overrides: Mapping[str, Any] | None = None) -> 
     """The model's `sample_config` (what its batches hold) with config overrides applied."""
     base = getattr(model, "sample_config", None) or SampleConfig()
     return dataclasses.replace(base, **dict(overrides or {}))
+
+
+def plain_values(value: Any) -> Any:
+    """`value` with every mapping a dict, sequence a list or tuple, path a str, numpy value a number
+    or list, dataclass a dict and enum its value: what torch's weights-only unpickler rebuilds.
+    Tensors stay; any other object is left as it is (and a weights-only load will refuse it)."""
+    if value is None or isinstance(value, torch.Tensor):
+        return value
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, enum.Enum):
+        return plain_values(value.value)
+    for base in (bool, int, float, str, bytes):
+        if isinstance(value, base):
+            return base(value)
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: plain_values(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    try:
+        from omegaconf import Container, OmegaConf
+
+        if isinstance(value, Container):
+            return plain_values(OmegaConf.to_container(value, resolve=True))
+    except ImportError:  # pragma: no cover - omegaconf comes with hydra
+        pass
+    if isinstance(value, Mapping):
+        return {plain_values(k): plain_values(v) for k, v in value.items()}
+    if isinstance(value, tuple):
+        return tuple(plain_values(v) for v in value)
+    if isinstance(value, (list, set, frozenset)):
+        return [plain_values(v) for v in value]
+    return value
 
 
 def step_generator(seed: int, step: int, rank: int, device: torch.device) -> torch.Generator:
@@ -203,9 +242,16 @@ class PredictorModule(pl.LightningModule):
         return out
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
-        checkpoint["wm_bench"] = {"model_name": self.model_name, "kind": self.kind, "frame_dt": self.hparams.frame_dt,
-                                  "obs_len": self.hparams.obs_len, "fut_len": self.hparams.fut_len,
-                                  "fit_done": self._fit_done}
+        # Plain values only, so that the checkpoint loads with weights_only=True (the module doc).
+        for key, type_key in ((self.CHECKPOINT_HYPER_PARAMS_KEY, self.CHECKPOINT_HYPER_PARAMS_TYPE),
+                              (pl.LightningDataModule.CHECKPOINT_HYPER_PARAMS_KEY,
+                               pl.LightningDataModule.CHECKPOINT_HYPER_PARAMS_TYPE)):
+            if key in checkpoint:
+                checkpoint[key] = plain_values(checkpoint[key])
+                checkpoint.pop(type_key, None)  # an OmegaConf class: the values are a dict now
+        checkpoint["wm_bench"] = plain_values({"model_name": self.model_name, "kind": self.kind,
+                                               "frame_dt": self.hparams.frame_dt, "obs_len": self.hparams.obs_len,
+                                               "fut_len": self.hparams.fut_len, "fit_done": self._fit_done})
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         info = checkpoint.get("wm_bench", {})

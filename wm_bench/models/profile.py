@@ -24,11 +24,11 @@ from typing import Any
 import numpy as np
 import torch
 
+from wm_bench.conf import CONF_DIR
 from wm_bench.data.batch import AgentBatch
 from wm_bench.data.samples import HISTORY_FEATURES
 from wm_bench.models.protocol import Observation, observation_from_scenarios
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
 def scene_observation(rows: int, obs_len: int = 20, fut_len: int = 30, frame_dt: float = 0.3, seed: int = 0,
@@ -152,7 +152,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from wm_bench.models.registry import model_name, register_resolvers
 
     register_resolvers()
-    with initialize_config_dir(version_base="1.3", config_dir=str(REPO_ROOT / "conf")):
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):
         cfg = compose("profile", overrides=list(sys.argv[1:] if argv is None else argv))
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))

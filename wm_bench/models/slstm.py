@@ -40,6 +40,7 @@ from __future__ import annotations
 import math
 from typing import Callable
 
+import wm_bench.jitcache  # noqa: F401  (before any @njit: caches keyed on all numba sources)
 import numba
 import numpy as np
 import torch

@@ -28,7 +28,7 @@ from pytorch_lightning.loggers import CSVLogger, TensorBoardLogger
 from wm_bench.data.datamodule import ScenarioDataModule
 from wm_bench.data.store import ScenarioStore
 from wm_bench.errors import DataError, ValidationError
-from wm_bench.models.checkpoint import BEST, CHECKPOINT_DIR, LAST, run_checkpoints
+from wm_bench.models.checkpoint import BEST, CHECKPOINT_DIR, LAST, load_checkpoint, run_checkpoints
 from wm_bench.models.module import PredictorModule
 from wm_bench.models.registry import META_KEYS
 
@@ -155,8 +155,10 @@ def train(cfg: Mapping[str, Any], run_dir: str | Path) -> TrainResult:
 
     if kind == "learned":
         resume = resume_checkpoint(cfg.get("resume"), run_dir, Path(cfg["runs_root"]), name)
+        if resume is not None:
+            load_checkpoint(resume)  # CheckpointRefused, naming the file, for one the weights-only unpickler refuses
         trainer.fit(module, datamodule=dm, ckpt_path=None if resume is None else str(resume),
-                    weights_only=False)  # our own checkpoints: they hold the config, not only tensors
+                    weights_only=True)  # tensors and plain values only: a checkpoint file cannot run code
     else:
         if cfg.get("resume") not in (None, False, "false", "False", ""):
             raise DataError(f"a {kind} model has nothing to resume: run it again", field="resume", expected="false")

@@ -28,7 +28,7 @@ COLUMNS = ("p_drive", "near_miss_rate", "collision_rate", "avg_speed", "mean_jer
 
 def load_run(folder: Path) -> tuple[str, dict[str, dict[str, Any]]]:
     """(run label, {episode id: metrics row}) of the finished, not failed episodes of a run folder."""
-    from wm_bench.closedloop.runner import read_results
+    from wm_bench.closedloop.summary import read_results
 
     summary = json.loads((folder / "summary.json").read_text())
     label = f"{summary['planner']}/{summary['model'] or 'none'}"

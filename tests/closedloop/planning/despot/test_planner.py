@@ -1,0 +1,129 @@
+"""DESPOT in the closed loop: it brakes for a stopped car, degrades to its default policy without
+budget, is reproducible under the virtual clock, scales with the budget and stays within its node cap."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from wm_bench.closedloop.planning.budget import BudgetConfig, StepBudget
+from wm_bench.closedloop.planning.despot import DespotPlanner
+from wm_bench.closedloop.planning.despot.tree import Tree
+from wm_bench.closedloop.episode import EpisodeConfig, run_world
+from wm_bench.closedloop.planning.history import History
+from wm_bench.closedloop.planning.base import PredictorFailure
+from wm_bench.models.cv import ConstantVelocity
+
+from tests.closedloop._toy_predictors import NaNs
+from tests.closedloop.planning.despot._scene import CAR_S, CV_PROFILE, context, cv, stopped_car_scene
+
+TIMING = ("predictor_s", "planner_s")
+
+
+def _episode(graph, planner, seconds: float, budget: BudgetConfig, car: bool = True):
+    return run_world(stopped_car_scene(graph, car), History(20), graph, planner, EpisodeConfig(time_limit=seconds),
+                     0.3, 30, np.random.default_rng(0), {"episode_id": "stopped_car", "scenario_id": "stopped_car"},
+                     budget=_budget(budget))
+
+
+def test_brakes_for_a_stopped_car_and_does_not_collide(straight, warm_sim) -> None:
+    planner, budget = DespotPlanner(cv()), BudgetConfig(kind="calls", calls=150)
+    log = _episode(straight, planner, 9.0, budget)
+    free = _episode(straight, planner, 9.0, budget, car=False)
+    st = log.steps.set_index("step")
+    assert log.meta["end_reason"] == "time_limit"
+    ego = log.frames[log.frames.is_ego].set_index("step")
+    car = log.frames[~log.frames.is_ego].set_index("step")
+    assert (car.x == CAR_S).all()  # it stood there the whole episode
+    gap = (car.x - 0.5 * car.length) - (ego.x + 0.5 * ego.length)
+    assert gap.min() > 0.5  # bumper to bumper
+    assert st.ego_speed.iloc[-1] < 0.5 and (st.plan_action.dropna() == 2).any()
+    assert free.steps.ego_speed.iloc[-10:].min() > 5.5  # alone, it drives at VEL_MAX
+    # The logged prediction: every observed agent and the ego, 30 steps, scenario 0's rollout.
+    pred = log.predictions[log.predictions.step == 0]
+    assert set(pred.agent_id) == {int(ego.agent_id.iloc[0]), int(car.agent_id.iloc[0])}
+    assert pred.groupby("agent_id").t.max().tolist() == [29, 29]
+    assert (st.plan_log_calls.dropna() == 30).all()
+
+
+def test_tiny_budget_falls_back_to_the_default_policy(straight, warm_sim) -> None:
+    planner = DespotPlanner(cv())
+    ctx = context(stopped_car_scene(straight), straight, planner, _budget(BudgetConfig(kind="calls", calls=1)))
+    tiny = planner.plan(ctx)
+    assert tiny.stats["default_policy"] == 1.0 and tiny.stats["trials"] == 0.0 and tiny.stats["expanded"] == 0.0
+    assert tiny.stats["nodes"] == 1.0 and tiny.stats["budget_calls"] >= 1.0
+    speed = float(np.hypot(ctx.frame.vx[0], ctx.frame.vy[0]))
+    assert tiny.cmd_speed == pytest.approx(min(speed + 1.0, 6.0))  # the car is far: the rule accelerates
+    enough = planner.plan(context(stopped_car_scene(straight), straight, planner,
+                                  _budget(BudgetConfig(kind="calls", calls=300))))
+    assert enough.stats["default_policy"] == 0.0 and enough.stats["trials"] > 5
+
+
+def _budget(cfg: BudgetConfig) -> StepBudget:
+    return StepBudget(cfg, CV_PROFILE)  # the paper's CV latency: 1 ms per call, 10 us per simulated step
+
+
+def test_virtual_clock_runs_give_identical_logs(straight, warm_sim) -> None:
+    budget = BudgetConfig(kind="time", tick_rate=90.0, clock="virtual")  # 0.1 s per step
+    a, b = (_episode(straight, DespotPlanner(cv()), 3.0, budget) for _ in range(2))
+    assert a.meta["n_steps"] == 11 and (a.steps.plan_trials.dropna() > 0).all()
+    pd.testing.assert_frame_equal(a.frames, b.frames)
+    pd.testing.assert_frame_equal(a.predictions, b.predictions)
+    pd.testing.assert_frame_equal(a.steps.drop(columns=list(TIMING)), b.steps.drop(columns=list(TIMING)))
+
+
+@pytest.mark.parametrize("kernel", ["on", "off"])
+def test_doubling_the_budget_gives_more_trials(straight, warm_sim, kernel: str) -> None:
+    planner = DespotPlanner(cv(), node_cap=50_000, kernel=kernel)
+    trials = []
+    for tick in (30.0, 15.0):  # 0.3 s and 0.6 s of virtual time
+        out = planner.plan(context(stopped_car_scene(straight), straight, planner,
+                                   _budget(BudgetConfig(kind="time", tick_rate=tick, clock="virtual"))))
+        assert out.stats["time_charged"] >= 0.03 * 300.0 / tick
+        trials.append(out.stats["trials"])
+    assert trials[0] > 5 and trials[1] >= 1.6 * trials[0]
+
+
+def test_kernel_and_protocol_build_the_same_tree(straight, warm_sim) -> None:
+    outs = []
+    for kernel in ("on", "off"):
+        planner = DespotPlanner(cv(), kernel=kernel)
+        outs.append(planner.plan(context(stopped_car_scene(straight), straight, planner,
+                                         _budget(BudgetConfig(kind="calls", calls=200)))))
+    assert outs[0].stats == outs[1].stats and outs[0].cmd_speed == outs[1].cmd_speed
+    np.testing.assert_array_equal(outs[0].pred_xy, outs[1].pred_xy)
+
+
+def test_node_cap_bounds_the_tree(straight, warm_sim) -> None:
+    small = DespotPlanner(cv(), node_cap=150)
+    out = small.plan(context(stopped_car_scene(straight), straight, small))  # no budget: the cap stops it
+    assert 100 < out.stats["nodes"] <= 150
+    assert out.stats["tree_bytes"] == Tree(150, 5, 1).nbytes
+    big = DespotPlanner(cv(), node_cap=600)
+    assert big.plan(context(stopped_car_scene(straight), straight, big)).stats["nodes"] > 450
+
+
+def test_options_trajectory_hold_and_sample(straight, warm_sim) -> None:
+    budget = BudgetConfig(kind="calls", calls=100)
+    traj = DespotPlanner(cv(), exo_step="trajectory", node_cap=300)
+    out = traj.plan(context(stopped_car_scene(straight), straight, traj))
+    assert out.stats["tree_calls"] == 1 and out.stats["rollout_calls"] == 0 and out.stats["nodes"] > 100
+    hold = DespotPlanner(cv(), rollout_exo="hold_prediction")
+    out = hold.plan(context(stopped_car_scene(straight), straight, hold, _budget(budget)))
+    # Only the root's rollouts (search_depth steps) call the predictor; below, they follow the node's prediction.
+    assert out.stats["rollout_calls"] == 12 and out.stats["tree_calls"] == 100 - 12
+    two = ConstantVelocity(frame_dt=0.3, obs_len=20, fut_len=30, num_modes=2, windows=[20, 3])
+    sample = DespotPlanner(two, exo_mode="sample")
+    assert not sample.use_kernel
+    out = sample.plan(context(stopped_car_scene(straight), straight, sample, _budget(budget)))
+    assert np.isfinite(out.cmd_speed) and out.stats["trials"] > 0
+    with pytest.raises(ValueError):
+        DespotPlanner(cv(), exo_mode="best")
+
+
+def test_a_nan_predictor_fails_the_step(straight, warm_sim) -> None:
+    planner = DespotPlanner(NaNs(frame_dt=0.3), kernel="off")
+    with pytest.raises(PredictorFailure) as err:
+        planner.plan(context(stopped_car_scene(straight), straight, planner, _budget(BudgetConfig(kind="calls"))))
+    assert err.value.reason == "predictor_nan"

@@ -1,0 +1,90 @@
+"""The exo agents' transition in the search: one predictor call for a batch of scenario histories.
+
+A call gets B histories [B, N + 1, T] (the exo rows, then the ego: the release's request order) and
+returns the chosen mode's future [B, N + 1, F, 2] (F = 1 when only the first point is wanted, the
+release's autoregressive use). Through the protocol it is one `predict` on an S = B `Observation`
+(or ``predict_steps(obs, F)`` when the model has it: only the F points wanted).
+
+Rollout kernels (optional, numba): a predictor with ``rollout_kernel(xy [R, T, 2] float64,
+valid [R, T] bool, window, fut_len, out [R, fut_len, 2] float64)`` and an int ``rollout_window``
+(CV and CA in `wm_bench.models.cv` / `ca`) whose futures are its mode 0 can be run on the gathered
+rows directly: no `Observation`, no mode sort, only the F points wanted. It is used with
+``exo_mode=top`` only (sampling a mode needs the probabilities).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from wm_bench.closedloop.planning.base import PredictorFailure
+from wm_bench.models.protocol import Observation
+
+
+def has_kernel(predictor: Any) -> bool:
+    kernel, window = getattr(predictor, "rollout_kernel", None), getattr(predictor, "rollout_window", None)
+    return callable(kernel) and isinstance(window, int)
+
+
+class ExoPredictor:
+    """The predictor as the search calls it (counts its wall seconds; charging is the caller's)."""
+
+    def __init__(self, predictor: Any, *, use_kernel: bool, sample: bool, object_type: np.ndarray,
+                 length: np.ndarray, width: np.ndarray, graph: Any, frame_dt: float, fut_len: int,
+                 rng: np.random.Generator, timeout_s: float | None, step: int) -> None:
+        self.predictor, self.use_kernel, self.sample = predictor, use_kernel, sample
+        self.object_type, self.length, self.width = object_type, length, width  # [N + 1]
+        self.graph, self.frame_dt, self.fut_len, self.rng = graph, float(frame_dt), int(fut_len), rng
+        self.timeout_s, self.step = timeout_s, step
+        self.seconds = 0.0
+
+    def __call__(self, xy: np.ndarray, valid: np.ndarray, heading: np.ndarray, vel: np.ndarray, full: bool,
+                 u_mode: np.ndarray | None) -> np.ndarray:
+        """[B, N + 1, F, 2] futures (F = fut_len if `full`, else 1) of histories xy [B, N + 1, T, 2] etc.;
+        u_mode [B, N + 1] uniforms pick each row's mode when sampling (None: the most likely mode)."""
+        B, R = xy.shape[:2]
+        F = self.fut_len if full else 1
+        t0 = time.perf_counter()
+        if self.use_kernel:
+            out = np.empty((B * R, F, 2))
+            self.predictor.rollout_kernel(xy.reshape(B * R, -1, 2), valid.reshape(B * R, -1),
+                                          self.predictor.rollout_window, F, out)
+            fut = out.reshape(B, R, F, 2)
+        else:
+            fut = self._protocol(xy, valid, heading, vel, u_mode, F)[:, :, :F]
+        seconds = time.perf_counter() - t0
+        self.seconds += seconds
+        if not np.isfinite(fut).all():
+            raise PredictorFailure("predictor_nan", f"non-finite prediction in the search at step {self.step}")
+        if self.timeout_s is not None and seconds > self.timeout_s:
+            raise PredictorFailure("predictor_timeout", f"predict took {seconds:.3f} s > {self.timeout_s} s "
+                                   f"at step {self.step}")
+        return fut
+
+    def _protocol(self, xy: np.ndarray, valid: np.ndarray, heading: np.ndarray, vel: np.ndarray,
+                  u_mode: np.ndarray | None, steps: int) -> np.ndarray:
+        B, R = xy.shape[:2]
+        obs = Observation(xy=xy, valid=valid, heading=heading, velocity=vel,
+                          object_type=np.broadcast_to(self.object_type, (B, R)).copy(),
+                          agent_mask=np.ones((B, R), bool), ego_row=np.full(B, R - 1, np.int64),
+                          frame_dt=self.frame_dt, fut_len=self.fut_len, graph=self.graph, rng=self.rng,
+                          length=np.broadcast_to(self.length, (B, R)).copy(),
+                          width=np.broadcast_to(self.width, (B, R)).copy())
+        # A model that can stop early (`predict_steps`, e.g. GAMMA, which simulates every step) is
+        # asked only for the points the search uses.
+        short = getattr(self.predictor, "predict_steps", None)
+        try:
+            pred = short(obs, steps) if short is not None and steps < self.fut_len else self.predictor.predict(obs)
+        except Exception as exc:  # a broken model fails its episode, not the run
+            raise PredictorFailure("predictor_error", f"{type(exc).__name__}: {exc}") from exc
+        traj = pred.trajectories
+        if traj.shape[:2] != (B, R) or traj.shape[3] < steps or traj.shape[4:] != (2,):
+            raise PredictorFailure("predictor_error", f"prediction of shape {traj.shape}, expected "
+                                   f"[{B}, {R}, K, {self.fut_len}, 2]")
+        if not self.sample or u_mode is None or traj.shape[2] == 1:
+            return traj[:, :, 0]
+        cum = np.cumsum(pred.probabilities, axis=-1)  # [B, R, K]
+        k = np.minimum((cum < u_mode[..., None] * cum[..., -1:]).sum(-1), traj.shape[2] - 1)
+        return np.take_along_axis(traj, k[:, :, None, None, None], axis=2)[:, :, 0]

@@ -1,0 +1,263 @@
+"""The DESPOT anytime search of one planning step (spec/simulation.md C.1, protocol.md 4.5).
+
+K scenarios share the root state; each owns a fixed random stream `u` [K, D_max, N + 2] (the
+acceleration noise at column 0, the mode draws of the N + 1 predicted rows after it), indexed by
+the step's depth: a scenario meets the same numbers whatever path led it there, which makes the
+tree a determinised sparse tree (the release drew a fresh true random number instead).
+
+A trial descends from the root: expand a leaf (one predictor call for the node's live scenarios,
+then each action steps them; scenarios whose next states differ fall into different children),
+take the action with the highest upper bound, go to its child with the largest weighted excess
+uncertainty, stop at the depth limit or when no child's WEU is positive; then back the bounds up.
+New children get their lower bound from default-policy rollouts of all their scenarios, run in
+lockstep (one predictor call per rollout step for the whole expansion, `rollout_exo=predictor`, the
+release's choice) or along the prediction made at the node (`hold_prediction`), for
+min(max_policy_sim_len, depth limit - depth) steps. Trials repeat until the budget is exhausted,
+the node cap would be passed, the root's gap closes, or a trial finds nothing to expand. The
+action is the root's best by lower bound; without an expanded root, the default policy's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from wm_bench.closedloop.planning.despot.exo import ExoPredictor
+from wm_bench.closedloop.planning.despot.model import (NUM_ACTIONS, P_GAMMA, default_action, exo_headings, step_batch,
+                                              upper_bounds)
+from wm_bench.closedloop.planning.despot.tree import Tree, add_children, backup, choose_child, gather_history
+
+EXO_MODES = ("top", "sample")
+EXO_STEPS = ("first_point", "trajectory")
+ROLLOUT_EXO = ("predictor", "hold_prediction")
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    num_scenarios: int = 5
+    search_depth: int = 12
+    discount: float = 0.95
+    pruning_constant: float = 0.001
+    xi: float = 0.97
+    max_policy_sim_len: int = 20
+    node_cap: int = 4000
+    target_gap: float = 1e-6
+    exo_mode: str = "top"
+    exo_step: str = "first_point"
+    rollout_exo: str = "predictor"
+
+    def __post_init__(self) -> None:
+        for name, value, allowed in (("exo_mode", self.exo_mode, EXO_MODES), ("exo_step", self.exo_step, EXO_STEPS),
+                                     ("rollout_exo", self.rollout_exo, ROLLOUT_EXO)):
+            if value not in allowed:
+                raise ValueError(f"despot {name}={value!r}: expected one of {allowed}")
+        if self.num_scenarios < 1 or self.search_depth < 1:
+            raise ValueError("despot num_scenarios and search_depth must be >= 1")
+
+
+@dataclass(frozen=True, eq=False)
+class Root:
+    """What the search starts from (N exo agents; rows of the predictor's input: exo, then the ego).
+
+    ego: [4] x, y, heading, speed; exo: [N, 2]; exo_h: [N]; hx, hy: [N] half extents (grown); is_ped:
+    [N] bool; path: [P, 2] the ego's reference path; hist_*: [N + 1, T] the real history (xy [.., 2],
+    valid, heading, velocity [.., 2]); params: the model's `P_*` array.
+    """
+
+    ego: np.ndarray
+    exo: np.ndarray
+    exo_h: np.ndarray
+    hx: np.ndarray
+    hy: np.ndarray
+    is_ped: np.ndarray
+    path: np.ndarray
+    hist_xy: np.ndarray
+    hist_valid: np.ndarray
+    hist_h: np.ndarray
+    hist_v: np.ndarray
+    params: np.ndarray
+
+
+class Search:
+    """One planning step's DESPOT (see the module docstring); `run()` returns the chosen action."""
+
+    def __init__(self, cfg: SearchConfig, root: Root, exo: ExoPredictor, rng: np.random.Generator,
+                 budget: Any = None) -> None:
+        self.cfg, self.root, self.exo, self.budget = cfg, root, exo, budget
+        K, N = cfg.num_scenarios, root.exo.shape[0]
+        self.K, self.N, self.T = K, N, root.hist_xy.shape[1]
+        self.p = root.params
+        self.gamma = float(self.p[P_GAMMA])
+        self.d_max = cfg.search_depth + cfg.max_policy_sim_len + 1
+        self.u = rng.random((K, self.d_max, N + 2))
+        self.tree = Tree(cfg.node_cap, K, N)
+        self.counts = {"trials": 0, "expanded": 0, "tree_calls": 0, "rollout_calls": 0}
+        self.root_traj: np.ndarray | None = None  # [K, N, F, 2] with exo_step=trajectory
+
+    # -- the predictor ------------------------------------------------------------------------------
+    def _predict(self, nodes: np.ndarray, scen: np.ndarray, n_roll: int, roll_xy: np.ndarray, roll_h: np.ndarray,
+                 depth: int, full: bool, kind: str) -> np.ndarray:
+        """[B, N + 1, F, 2] the chosen futures of B (node, scenario) histories after n_roll rollout frames."""
+        B, R, T, t = nodes.size, self.N + 1, self.T, self.tree
+        xy, valid = np.empty((B, R, T, 2)), np.empty((B, R, T), np.bool_)
+        h, v = np.empty((B, R, T)), np.empty((B, R, T, 2))
+        r = self.root
+        gather_history(nodes, scen, n_roll, roll_xy, roll_h, t.parent, t.depth, t.ego, t.exo, t.exo_h, r.hist_xy,
+                       r.hist_valid, r.hist_h, r.hist_v, float(self.p[0]), xy, valid, h, v)
+        u_mode = self.u[scen, min(depth, self.d_max - 1), 1:] if self.cfg.exo_mode == "sample" else None
+        fut = self.exo(xy, valid, h, v, full, u_mode)
+        self.counts[kind] += 1
+        if self.budget is not None:
+            self.budget.charge_predictor(B * R)
+        return fut
+
+    def _charge_sim(self, steps: int) -> None:
+        if self.budget is not None:
+            self.budget.charge_sim(int(steps))
+
+    def _exhausted(self) -> bool:
+        return self.budget is not None and self.budget.exhausted()
+
+    # -- bounds ---------------------------------------------------------------------------------------
+    def _rollouts(self, nodes: np.ndarray, scen: np.ndarray, hold: np.ndarray | None) -> np.ndarray:
+        """[B] default-policy returns (discounted from the nodes, all at one depth) of live (node, scenario)
+        pairs; `hold` [B, N, F, 2]: the prediction the exo agents follow (their step j is hold[:, :, j + 1])."""
+        B, N, t = nodes.size, self.N, self.tree
+        value = np.zeros(B)
+        if B == 0:
+            return value
+        d0 = int(t.depth[nodes[0]])
+        steps = min(self.cfg.max_policy_sim_len, self.cfg.search_depth - d0)
+        ego, exo, exo_h = t.ego[nodes, scen].copy(), t.exo[nodes, scen].copy(), t.exo_h[nodes, scen].copy()
+        alive = np.ones(B, np.bool_)
+        roll_xy, roll_h = np.empty((B, max(steps, 1), N + 1, 2)), np.empty((B, max(steps, 1), N + 1))
+        disc = 1.0
+        r = self.root
+        for j in range(steps):
+            idx = np.flatnonzero(alive)
+            if idx.size == 0:
+                break
+            d = d0 + j
+            if self.root_traj is not None:
+                nxt = self.root_traj[scen[idx], :, min(d, self.root_traj.shape[2] - 1)]
+            elif hold is not None:
+                nxt = hold[idx, :, min(j + 1, hold.shape[2] - 1)]
+            else:
+                nxt = self._predict(nodes[idx], scen[idx], j, roll_xy[idx], roll_h[idx], d, False,
+                                    "rollout_calls")[:, :N, 0]
+            nxt = np.ascontiguousarray(nxt)
+            nh = np.empty((idx.size, N))
+            exo_headings(exo[idx], exo_h[idx], nxt, nh)
+            new_ego, rew, term = np.empty((idx.size, 4)), np.empty(idx.size), np.empty(idx.size, np.bool_)
+            step_batch(ego[idx], np.full(idx.size, -1, np.int64), self.u[scen[idx], d, 0], exo[idx], nxt, nh, r.hx,
+                       r.hy, r.is_ped, r.path, r.path.shape[0], self.p, new_ego, rew, term)
+            self._charge_sim(idx.size)
+            value[idx] += disc * rew
+            alive[idx] = ~term
+            ego[idx], exo[idx], exo_h[idx] = new_ego, nxt, nh
+            roll_xy[idx, j, :N], roll_xy[idx, j, N] = nxt, new_ego[:, :2]
+            roll_h[idx, j, :N], roll_h[idx, j, N] = nh, new_ego[:, 2]
+            disc *= self.gamma
+        return value
+
+    def _set_bounds(self, nodes: np.ndarray, hold: np.ndarray | None, hold_of: np.ndarray | None) -> None:
+        """Lower (rollouts) and upper bounds of new nodes, all at one depth."""
+        t = self.tree
+        ci, ps = np.nonzero(t.member[nodes] & ~t.term[nodes])
+        pn = nodes[ci]
+        hp = None if hold is None else hold[hold_of[ps]]
+        vals = self._rollouts(pn, ps, hp)
+        d = int(t.depth[nodes[0]])
+        w = self.gamma ** d / self.K
+        ub = upper_bounds(np.ascontiguousarray(t.ego[pn, ps, 3]), self.cfg.search_depth - d, self.p)
+        t.l0[nodes] = w * np.bincount(ci, vals, minlength=nodes.size)
+        t.u0[nodes] = w * np.bincount(ci, ub, minlength=nodes.size)
+        t.lo[nodes], t.up[nodes] = t.l0[nodes], np.maximum(t.u0[nodes], t.l0[nodes])
+
+    # -- expansion ------------------------------------------------------------------------------------
+    def _expand(self, b: int) -> bool:
+        """Create node b's children for every action; False when the node cap leaves no room."""
+        t, N, K = self.tree, self.N, self.K
+        live = t.live(b)
+        S, d = live.size, int(t.depth[b])
+        if t.n + NUM_ACTIONS * S > t.capacity:
+            return False
+        hold = None
+        if self.root_traj is not None:
+            nxt = self.root_traj[live, :, min(d, self.root_traj.shape[2] - 1)]
+        else:
+            full = self.cfg.rollout_exo == "hold_prediction"
+            fut = self._predict(np.full(S, b, np.int64), live, 0, np.empty((S, 1, N + 1, 2)), np.empty((S, 1, N + 1)),
+                                d, full, "tree_calls")
+            nxt = fut[:, :N, 0]
+            hold = fut[:, :N] if full else None
+        nxt = np.ascontiguousarray(nxt)
+        nh = np.empty((S, N))
+        exo_headings(t.exo[b, live], t.exo_h[b, live], nxt, nh)
+        r = self.root
+        ego0 = t.ego[b, live]
+        u = self.u[live, d, 0]
+        hold_of = None
+        if hold is not None:
+            hold_of = np.zeros(K, np.int64)
+            hold_of[live] = np.arange(S)
+        w = self.gamma ** d / K
+        first = t.n
+        ego, rew, term = np.empty((S, 4)), np.empty(S), np.empty(S, np.bool_)
+        for a in range(NUM_ACTIONS):
+            step_batch(ego0, np.full(S, a, np.int64), u, t.exo[b, live], nxt, nh, r.hx, r.hy, r.is_ped, r.path,
+                       r.path.shape[0], self.p, ego, rew, term)
+            t.q_rho[b, a] = w * rew.sum() - self.cfg.pruning_constant
+            t.n = int(add_children(b, a, t.n, live, ego, nxt, nh, term, t.parent, t.depth, t.action, t.member, t.term,
+                                   t.ego, t.exo, t.exo_h, t.child_start, t.child_n))
+        self._charge_sim(NUM_ACTIONS * S)
+        self._set_bounds(np.arange(first, t.n), hold, hold_of)
+        self._backup(b)
+        self.counts["expanded"] += 1
+        return True
+
+    def _backup(self, node: int) -> None:
+        t = self.tree
+        backup(node, t.parent, t.l0, t.lo, t.up, t.q_rho, t.q_lo, t.q_up, t.child_start, t.child_n)
+
+    # -- the search -----------------------------------------------------------------------------------
+    def run(self) -> int:
+        """Search until a stop condition; returns the action (index into `model.ACTION_ACC`)."""
+        t, r, K = self.tree, self.root, self.K
+        t.add(-1, -1, np.arange(K), np.broadcast_to(r.ego, (K, 4)), np.broadcast_to(r.exo, (K, self.N, 2)),
+              np.broadcast_to(r.exo_h, (K, self.N)), np.zeros(K, np.bool_))
+        if self.cfg.exo_step == "trajectory":
+            fut = self._predict(np.zeros(K, np.int64), np.arange(K), 0, np.empty((K, 1, self.N + 1, 2)),
+                                np.empty((K, 1, self.N + 1)), 0, True, "tree_calls")
+            self.root_traj = np.ascontiguousarray(fut[:, :self.N])
+        self._set_bounds(np.zeros(1, np.int64), None, None)
+        stop = False
+        while not stop and not self._exhausted() and t.up[0] - t.lo[0] > self.cfg.target_gap:
+            b, progressed = 0, False
+            while t.depth[b] < self.cfg.search_depth and t.live(b).size:
+                if not t.expanded(b):
+                    if self._exhausted() or not self._expand(b):
+                        stop = True
+                        break
+                    progressed = True
+                b = int(choose_child(b, self.cfg.xi, K, t.member, t.lo, t.up, t.q_up, t.child_start, t.child_n))
+                if b < 0:
+                    break
+            if b >= 0:
+                self._backup(b)
+            if progressed:
+                self.counts["trials"] += 1
+            else:
+                stop = True  # nothing left to expand where the search looks: more trials change nothing
+        if t.expanded(0):
+            return int(np.argmax(t.q_lo[0]))
+        return int(default_action(*(float(x) for x in r.ego), r.exo, r.hx, r.hy, self.p))
+
+    def stats(self) -> dict[str, float]:
+        t = self.tree
+        n = t.n
+        return {**{k: float(v) for k, v in self.counts.items()}, "nodes": float(n),
+                "depth": float(t.depth[:n].max()) if n else 0.0, "default_policy": float(not t.expanded(0)),
+                "lower": float(t.lo[0]), "upper": float(t.up[0]), "tree_bytes": float(t.nbytes)}
