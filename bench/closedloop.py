@@ -59,7 +59,7 @@ def run_model(model: str, store: Path, split: str, episodes: int, rerun: bool) -
     from omegaconf import OmegaConf
 
     from wm_bench.closedloop.runner import run_closed_loop, run_config
-    from wm_bench.models.registry import register_resolvers
+    from wm_bench.closedloop.runner import register_resolvers
 
     register_resolvers()
     with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):

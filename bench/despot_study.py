@@ -39,7 +39,7 @@ def _config(model: str, experiment: str, tick: int | None, args: argparse.Namesp
     from omegaconf import OmegaConf
 
     from wm_bench.closedloop.runner import run_config
-    from wm_bench.models.registry import register_resolvers
+    from wm_bench.closedloop.runner import register_resolvers
 
     register_resolvers()
     over = ["planner=despot", f"model={model}", f"experiment={experiment}", "clock=virtual", "profile=paper",

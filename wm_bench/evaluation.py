@@ -109,13 +109,15 @@ def evaluate_predictor(predictor: Any, store: ScenarioStore, split: str, *, seed
 
 
 def json_safe(value: Any) -> Any:
-    """NaN / inf -> None, recursively (JSON has no NaN)."""
+    """NaN -> None and +-inf -> "inf" / "-inf", recursively (JSON has neither): an infinite value
+    (e.g. an episode's efficiency_time when the ego never moved) stays infinite for `summarize`,
+    which reads the strings back and counts such values apart instead of averaging them."""
     if isinstance(value, dict):
         return {k: json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [json_safe(v) for v in value]
     if isinstance(value, float) and not math.isfinite(value):
-        return None
+        return None if math.isnan(value) else ("inf" if value > 0 else "-inf")
     return value
 
 

@@ -41,3 +41,37 @@ class NaNs(ConstantVelocity):
         if self.calls >= 2:
             return Prediction(np.full_like(pred.trajectories, np.nan), pred.probabilities)
         return pred
+
+
+class FailsOnMap(ConstantVelocity):
+    """CV that raises on every call on the map `fail_map`: it fails the same scenarios (those of that
+    map, e.g. the tight roundabout) on every run and machine."""
+
+    name = "fails_on_map"
+
+    def __init__(self, frame_dt: float, obs_len: int = 20, fut_len: int = 30,
+                 fail_map: str = "builtin_roundabout") -> None:
+        super().__init__(frame_dt=frame_dt, obs_len=obs_len, fut_len=fut_len, num_modes=1, windows=[20])
+        self.fail_map = str(fail_map)
+
+    def predict(self, obs: Observation) -> Prediction:
+        if obs.graph is not None and obs.graph.map_id == self.fail_map:
+            raise RuntimeError(f"no predictions on {self.fail_map}")
+        return super().predict(obs)
+
+
+class Sleepy(ConstantVelocity):
+    """CV that sleeps `delay` seconds per call: the same predictor on a slower machine."""
+
+    name = "sleepy"
+
+    def __init__(self, frame_dt: float, obs_len: int = 20, fut_len: int = 30, delay: float = 0.0) -> None:
+        super().__init__(frame_dt=frame_dt, obs_len=obs_len, fut_len=fut_len, num_modes=1, windows=[20])
+        self.delay = float(delay)
+
+    def predict(self, obs: Observation) -> Prediction:
+        if self.delay:
+            import time
+
+            time.sleep(self.delay)
+        return super().predict(obs)

@@ -13,7 +13,7 @@ from tests._ray import ray_cluster  # noqa: F401 - session fixture
 from tests.closedloop import _toy_predictors
 from wm_bench.data.episode_log import EpisodeLog, list_episodes
 from wm_bench.closedloop.runner import run_closed_loop, run_config
-from wm_bench.models.registry import register_resolvers
+from wm_bench.closedloop.runner import register_resolvers
 from wm_bench.conf import CONF_DIR
 
 register_resolvers()

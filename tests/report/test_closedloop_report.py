@@ -40,5 +40,5 @@ def test_p_drive_is_normalised_over_all_runs(tmp_path: Path) -> None:
 def test_runs_without_common_episodes_are_refused(tmp_path: Path) -> None:
     a = _run(tmp_path / "a", "rvo", "cv", {"e1": {"near_miss_rate": 0.0, "avg_speed": 6.0, "mean_jerk": 1.0}})
     b = _run(tmp_path / "b", "rvo", "ca", {"e2": {"near_miss_rate": 0.0, "avg_speed": 6.0, "mean_jerk": 1.0}})
-    with pytest.raises(ValueError, match="share no finished episode"):
+    with pytest.raises(ValueError, match="share no episode"):
         compare([a, b])

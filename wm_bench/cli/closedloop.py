@@ -11,9 +11,9 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from wm_bench.models.registry import register_resolvers
+from wm_bench.closedloop.runner import register_resolvers
 
-register_resolvers()  # the run folder names the model
+register_resolvers()  # the run folder names the model, the compute setting and the store
 
 
 @hydra.main(version_base="1.3", config_path="pkg://wm_bench.conf", config_name="closedloop")

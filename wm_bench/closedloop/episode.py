@@ -44,6 +44,13 @@ class EpisodeConfig:
     end_on_collision: bool = True
     collision_grow: float = -0.5           # m added to the ego box for the collision test (release: -0.5)
     predictor_timeout_s: float | None = None  # a predict call longer than this fails the episode
+    # wall: the call's measured seconds (depends on the machine); virtual: its charged cost from the
+    # run's latency profile (`run_world`'s timeout_cost), so the same episodes fail on any machine.
+    predictor_timeout_clock: str = "wall"
+
+    def __post_init__(self) -> None:
+        if self.predictor_timeout_clock not in ("wall", "virtual"):
+            raise ValueError(f"episode.predictor_timeout_clock={self.predictor_timeout_clock!r}: expected wall | virtual")
     fut_len: int | None = None             # prediction horizon asked (None: the scenario's)
 
 
@@ -76,7 +83,7 @@ def _concat(parts: list[dict[str, np.ndarray]], name: str) -> Any:
 
 def run_episode(scenario: Scenario, state: SimState, graph: LaneGraph, params: Any, planner: Any,
                 cfg: EpisodeConfig, *, seed: int = 0, episode_id: str | None = None,
-                simulator: Any = None, budget: Any = None) -> EpisodeLog:
+                simulator: Any = None, budget: Any = None, timeout_cost: Any = None) -> EpisodeLog:
     """Run one episode from a scenario and its stored simulator state (see the module docstring)."""
     if simulator is None:
         from wm_bench.sim.simulator import Simulator as simulator
@@ -88,14 +95,20 @@ def run_episode(scenario: Scenario, state: SimState, graph: LaneGraph, params: A
     meta = {"episode_id": episode_id or scenario.scenario_id, "scenario_id": scenario.scenario_id,
             "map_id": scenario.map_id, "split": scenario.split, "seed": int(seed), "init": "sim_state"}
     return run_world(sim, history, graph, planner, cfg, float(scenario.frame_dt), int(cfg.fut_len or scenario.fut_len),
-                     rng, meta, budget=budget)
+                     rng, meta, budget=budget, timeout_cost=timeout_cost)
 
 
 def run_world(sim: Any, history: History, graph: LaneGraph, planner: Any, cfg: EpisodeConfig, frame_dt: float,
-              fut_len: int, rng: np.random.Generator, meta: dict[str, Any], budget: Any = None) -> EpisodeLog:
+              fut_len: int, rng: np.random.Generator, meta: dict[str, Any], budget: Any = None,
+              timeout_cost: Any = None) -> EpisodeLog:
     """The episode loop on a ready simulator (a resumed scenario, or a scripted scene); `meta` is
     completed and stored in the log. `budget`: a `budget.StepBudget`, restarted before every plan
-    (its statistics are logged as ``plan_budget_*`` / ``plan_time_charged``)."""
+    (its statistics are logged as ``plan_budget_*`` / ``plan_time_charged``). `timeout_cost(rows)`:
+    the charged seconds of a predictor call on that many rows, required when
+    ``cfg.predictor_timeout_clock`` is virtual and a timeout is set."""
+    virtual_timeout = cfg.predictor_timeout_s is not None and cfg.predictor_timeout_clock == "virtual"
+    if virtual_timeout and timeout_cost is None and getattr(planner, "predictor", None) is not None:
+        raise ValueError("episode.predictor_timeout_clock=virtual needs the latency profile's cost (timeout_cost)")
     t_start = time.perf_counter()
     t0_sim = sim.time
     period = float(cfg.planner_period or frame_dt)
@@ -129,7 +142,8 @@ def run_world(sim: Any, history: History, graph: LaneGraph, planner: Any, cfg: E
         if stop is None:
             ctx = PlanContext(sim=sim, frame=wf, step=step, observed=seen, rank=rank, history=history, graph=graph,
                               frame_dt=frame_dt, fut_len=fut_len, rng=rng, timeout_s=cfg.predictor_timeout_s,
-                              budget=budget, obs_len=history.length)
+                              budget=budget, obs_len=history.length,
+                              timeout_cost=timeout_cost if virtual_timeout else None)
             if budget is not None:
                 budget.start()
             t0 = time.perf_counter()

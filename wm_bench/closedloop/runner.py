@@ -14,6 +14,7 @@ says so.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import time
@@ -24,10 +25,9 @@ from typing import Any, Callable, NamedTuple
 
 from wm_bench.closedloop.collection.store_config import sim_params_of, store_driver
 from wm_bench.closedloop.episode import EpisodeConfig, run_episode
-from wm_bench.closedloop.planning.budget import budget_config
+from wm_bench.closedloop.planning.budget import budget_config, setting_label
 from wm_bench.closedloop.planning.registry import build_planner
-from wm_bench.closedloop.summary import RESULT_KEYS, write_summary
-from wm_bench.data.episode_log import list_episodes
+from wm_bench.closedloop.summary import RESULT_KEYS, episodes_of_run, write_summary
 
 
 @dataclass(frozen=True)
@@ -47,6 +47,7 @@ class _Worker(NamedTuple):
     planner: Any
     source: str      # where the predictor came from
     budget: Any      # a `budget.StepBudget` (restarted before every plan), or None
+    timeout_cost: Any  # rows -> charged seconds (the virtual predictor timeout), or None
 
 
 @lru_cache(maxsize=2)
@@ -64,10 +65,11 @@ def _worker(root: str, cfg_json: str) -> _Worker:
             import torch
 
             torch.set_num_threads(int(cfg["threads"]))
+        check_checkpoint(cfg.get("checkpoint"))  # the file resolved before dispatch, unchanged since
         predictor, source = predictor_for(cfg["model"], cfg.get("ckpt", "auto"), store, cfg["split"],
                                           cfg.get("runs_root", "outputs/train"))
     return _Worker(store, params, simulator, build_planner(cfg["planner"], predictor, store_driver(store)), source,
-                   make_budget(cfg))
+                   make_budget(cfg), make_timeout_cost(cfg))
 
 
 def run_task(task: EpisodeTask) -> dict[str, Any]:
@@ -77,7 +79,7 @@ def run_task(task: EpisodeTask) -> dict[str, Any]:
     from wm_bench.metrics.dynamic import dynamic_metrics
 
     cfg = json.loads(task.cfg_json)
-    store, params, simulator, planner, source, budget = _worker(task.root, task.cfg_json)
+    store, params, simulator, planner, source, budget, timeout_cost = _worker(task.root, task.cfg_json)
     scenario = store.load(task.scenario_id)
     state = store.sim_state(task.scenario_id)
     if state is None:
@@ -90,7 +92,7 @@ def run_task(task: EpisodeTask) -> dict[str, Any]:
         init = "sim_state"
     ep = EpisodeConfig(**cfg["episode"])
     log = run_episode(scenario, state, store.map(scenario.map_id), params, planner, ep, seed=int(cfg["seed"]),
-                      simulator=simulator, budget=budget)
+                      simulator=simulator, budget=budget, timeout_cost=timeout_cost)
     metrics = {**driving_metrics(log, **cfg["metrics"].get("driving", {})),
                **dynamic_metrics(log, pair_with=cfg["metrics"].get("pair_with", "world"),
                                   horizon=int(ep.fut_len or scenario.fut_len))}
@@ -100,7 +102,8 @@ def run_task(task: EpisodeTask) -> dict[str, Any]:
     metrics["predictor_ms"] = 1e3 * float(log.steps["predictor_s"].sum()) / calls if calls else math.nan
     metrics["planner_ms"] = 1e3 * float(log.steps["planner_s"].mean()) if len(log.steps) else math.nan
     metrics["realtime_factor"] = log.meta["sim_time_s"] / log.meta["wall_s"] if log.meta["wall_s"] > 0 else math.nan
-    log.meta.update(init=init, model=cfg.get("model_name"), predictor_source=source, metrics=json_safe(metrics))
+    log.meta.update(init=init, model=cfg.get("model_name"), predictor_source=source, run_id=cfg.get("run_id"),
+                    checkpoint=cfg.get("checkpoint"), metrics=json_safe(metrics))
     out = Path(task.out)
     if cfg["rerun"]["enabled"]:
         from wm_bench.metrics.timeline import step_metrics
@@ -123,8 +126,74 @@ def make_budget(cfg: dict[str, Any]) -> Any:
     return StepBudget(bcfg, load_profile(cfg.get("profile") or "paper", cfg.get("model_name")))
 
 
+def make_timeout_cost(cfg: dict[str, Any]) -> Any:
+    """What a predictor call is charged for the virtual timeout (the run's latency profile: a + b x
+    rows), or None when the timeout is on the wall clock, off, or there is no predictor."""
+    from wm_bench.closedloop.planning.budget import load_profile
+
+    ep = cfg.get("episode") or {}
+    if not cfg.get("model") or ep.get("predictor_timeout_s") is None or ep.get("predictor_timeout_clock") != "virtual":
+        return None
+    profile = load_profile(cfg.get("profile") or "paper", cfg.get("model_name"))
+    return profile.predictor_cost
+
+
 RUN_KEYS = ("planner", "model", "model_name", "ckpt", "runs_root", "split", "seed", "threads", "episode", "metrics",
             "rerun", "budget", "profile", "tick_rate")
+# What else makes two runs different runs: the store they ran on and the checkpoint file they used.
+IDENTITY_KEYS = ("store", "store_manifest_sha256", "checkpoint")
+
+
+def register_resolvers() -> None:
+    """The resolvers of conf/closedloop.yaml's run folder: the model's run name, the compute setting
+    (`budget.setting_label`) and the store's folder name."""
+    from omegaconf import DictConfig, OmegaConf
+
+    from wm_bench.models.registry import register_resolvers as register_model_resolvers
+
+    register_model_resolvers()
+
+    def plain(node: Any) -> Any:
+        return OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else node
+
+    if not OmegaConf.has_resolver("wm_setting"):
+        OmegaConf.register_new_resolver(
+            "wm_setting", lambda planner, budget, tick_rate, profile: setting_label(planner, plain(budget),
+                                                                                   tick_rate, profile))
+    if not OmegaConf.has_resolver("wm_basename"):
+        OmegaConf.register_new_resolver("wm_basename", lambda path: Path(str(path)).name or "store")
+
+
+def resolve_run_checkpoint(cfg: dict[str, Any]) -> dict[str, Any]:
+    """`cfg` with ``ckpt=auto`` resolved, once, to one file, and that file's path and sha256 under
+    ``checkpoint`` (None: no predictor, or a model built from its config).
+
+    Resolved here, before any worker starts, so that a run never mixes checkpoints when a training
+    run finishes meanwhile; each worker checks the file's digest before loading it.
+    """
+    from wm_bench.data.parquet_io import sha256_file
+    from wm_bench.models.checkpoint import CheckpointNotFound, resolve_checkpoint
+
+    if not cfg.get("model") or cfg.get("checkpoint") is not None:
+        return {**cfg, "checkpoint": cfg.get("checkpoint")}
+    try:
+        path = resolve_checkpoint(cfg.get("ckpt", "auto"), cfg["model_name"], cfg.get("runs_root") or "outputs/train")
+    except CheckpointNotFound:
+        path = None  # analytic: built from its config; learned: `predictor_for` names the command to run
+    if path is None:
+        return {**cfg, "ckpt": None, "checkpoint": None}
+    path = Path(path).resolve()
+    return {**cfg, "ckpt": str(path), "checkpoint": {"path": str(path), "sha256": sha256_file(path)}}
+
+
+def check_checkpoint(checkpoint: dict[str, Any] | None) -> None:
+    """The recorded checkpoint file still has its recorded digest (else a worker would load another)."""
+    from wm_bench.data.parquet_io import sha256_file
+    from wm_bench.errors import ChecksumError
+
+    if checkpoint and sha256_file(Path(checkpoint["path"])) != checkpoint["sha256"]:
+        raise ChecksumError("the checkpoint changed after the run resolved it", file=checkpoint["path"],
+                            expected=f"sha256 {checkpoint['sha256']}")
 
 
 def run_config(cfg: dict[str, Any]) -> dict[str, Any]:
@@ -140,20 +209,37 @@ def run_config(cfg: dict[str, Any]) -> dict[str, Any]:
     return run
 
 
-def check_run_config(out: Path, cfg: dict[str, Any]) -> None:
-    """Record the run's config in out/run.json, or, when resuming, check that it is the recorded one."""
-    from wm_bench.data.parquet_io import write_bytes_atomic
+def run_identity(cfg: dict[str, Any], store: Any) -> dict[str, Any]:
+    """What run.json records: the run's config, its store (folder and manifest digest) and checkpoint,
+    and `run_id`, a digest of all of it that every episode of the run carries in its meta.json."""
+    from wm_bench.data.parquet_io import sha256_file
+    from wm_bench.data.store import MANIFEST
 
     want = {k: cfg.get(k) for k in RUN_KEYS}
+    want.update(store=str(Path(store.root).resolve()), store_manifest_sha256=sha256_file(Path(store.root) / MANIFEST),
+                checkpoint=cfg.get("checkpoint"))
+    want["run_id"] = hashlib.sha256(json.dumps(want, sort_keys=True).encode()).hexdigest()[:16]
+    return want
+
+
+def check_run_config(out: Path, cfg: dict[str, Any], store: Any) -> dict[str, Any]:
+    """Record the run in out/run.json, or, when resuming, check that it is the recorded one (same
+    config, same store, same checkpoint); returns the record."""
+    from wm_bench.data.parquet_io import write_bytes_atomic
+
+    want = run_identity(cfg, store)
     path = out / "run.json"
     if cfg.get("resume") and path.exists():
         have = json.loads(path.read_text())
-        diff = sorted(k for k in set(have) | set(want) if have.get(k) != want.get(k))
+        diff = sorted(k for k in set(have) | set(want) if k != "run_id" and have.get(k) != want.get(k))
         if diff:
-            raise ValueError(f"resume=true in {out}, which holds a run with another config (differs in {diff}): "
-                             "use another `out`, or resume=false to run again")
-        return
+            what = [k for k in diff if k in IDENTITY_KEYS]
+            raise ValueError(f"resume=true in {out}, which holds a run with another config (differs in {diff}"
+                             + (f": another {' and '.join(sorted({k.split('_')[0] for k in what}))}" if what else "")
+                             + "): use another `out`, or resume=false to run again")
+        return have
     write_bytes_atomic(path, (json.dumps(want, indent=1, sort_keys=True) + "\n").encode())
+    return want
 
 
 def episode_ids(store: Any, split: str, max_episodes: int | None) -> list[str]:
@@ -178,8 +264,10 @@ def run_closed_loop(cfg: dict[str, Any], root: str | Path, out: str | Path, exec
     out.mkdir(parents=True, exist_ok=True)
     store = ScenarioStore(root)
     ids = episode_ids(store, cfg["split"], cfg.get("max_episodes"))
-    check_run_config(out, cfg)
-    done = {p.name for p in list_episodes(out / "episodes")} if cfg.get("resume") else set()
+    cfg = resolve_run_checkpoint(cfg)
+    record = check_run_config(out, cfg, store)
+    cfg = {**cfg, "run_id": record["run_id"]}
+    done = set(episodes_of_run(out, record["run_id"])) if cfg.get("resume") else set()
     todo = [i for i in ids if i not in done]
     cfg_json = json.dumps(cfg, sort_keys=True)
     tasks = [EpisodeTask(str(root), sid, str(out), cfg_json) for sid in todo]

@@ -30,8 +30,8 @@ def write_summary(cfg: dict[str, Any], store: Any, ids: list[str], out: Path, *,
                   ran: int) -> dict[str, Any]:
     rows = read_results(out, ids)
     ok = [r for r in rows if not r.get("failed")]
-    keys = sorted({k for r in ok for k, v in r.items() if k not in NOT_METRICS and isinstance(v, (int, float))
-                   and not isinstance(v, bool)})
+    keys = sorted({k for r in ok for k, v in r.items() if k not in NOT_METRICS and not isinstance(v, bool)
+                   and (isinstance(v, (int, float)) or v in ("inf", "-inf"))})
     table = summarize([{k: (float("nan") if r.get(k) is None else r[k]) for k in keys} for r in ok], keys,
                       seed=int(cfg.get("seed", 0)))
     inits = Counter(r.get("init") for r in rows)
@@ -43,7 +43,12 @@ def write_summary(cfg: dict[str, Any], store: Any, ids: list[str], out: Path, *,
     if not same_params:
         notes.append("conf/sim differs from the parameters the store was generated with: the world does not "
                      "replay the data exactly")
+    failed = [r for r in rows if r.get("failed")]
     summary = {
+        "failure_rate": len(failed) / len(rows) if rows else None,
+        "failures": dict(Counter(r["end_reason"] for r in failed)),
+        "with_failures": with_failures(rows, seed=int(cfg.get("seed", 0))),
+        "run_id": recorded_run_id(out),
         "planner": cfg["planner"]["name"], "model": cfg.get("model_name"), "store": str(store.root),
         "split": cfg["split"], "seed": cfg.get("seed"), "episodes": len(ids), "finished": len(rows),
         "failed": [{"episode_id": r["episode_id"], "end_reason": r["end_reason"]} for r in rows if r.get("failed")],
@@ -54,11 +59,41 @@ def write_summary(cfg: dict[str, Any], store: Any, ids: list[str], out: Path, *,
     out.mkdir(parents=True, exist_ok=True)
     write_bytes_atomic(out / "summary.json", (json.dumps(summary, indent=1, default=_plain) + "\n").encode())
     head = {k: table[k] for k in HEADLINE if k in table}
-    title = f"{summary['planner']} / {summary['model'] or 'no predictor'}: {len(ok)} episodes"
-    md = [markdown_table(head, title), "", f"Budget: {summary['budget']}", f"End reasons: {summary['end_reasons']}"]
+    title = (f"{summary['planner']} / {summary['model'] or 'no predictor'}: {len(ok)} episodes that drove to their "
+             f"end")
+    rate = summary["failure_rate"]
+    md = [markdown_table(head, title), "", f"Budget: {summary['budget']}", f"End reasons: {summary['end_reasons']}",
+          f"Failed: {len(failed)} of {len(rows)} episodes" + (f" ({100 * rate:.1f}%): {summary['failures']}" if failed
+                                                               else "")]
+    if failed:
+        wf = summary["with_failures"]
+        md.append("With failures scored by the failure rule (docs/metrics.md): "
+                  + ", ".join(f"{k} {v['mean']:.4g} [{v['ci_lo']:.4g}, {v['ci_hi']:.4g}]" for k, v in wf.items()))
     md += [f"Note: {n}" for n in notes]
     write_bytes_atomic(out / "summary.md", ("\n".join(md) + "\n").encode())
     return summary
+
+
+# The failure rule (docs/metrics.md): a failed episode (its predictor raised, returned NaN or timed out)
+# is a failed drive. Its own metrics stop where it failed, so the metric means are over the episodes
+# that drove to their end; the headline driving scores are also given over every episode, a failed one
+# scoring the worst value: P_drive 0 and a collision.
+FAILED_SCORES = {"p_drive_fixed": 0.0, "collision_rate": 1.0}
+
+
+def with_failures(rows: list[dict[str, Any]], seed: int = 0) -> dict[str, dict[str, float]]:
+    """{metric: mean, ci_lo, ci_hi, n} over every episode of `rows`, a failed one scored by `FAILED_SCORES`."""
+    from wm_bench.metrics.summary import bootstrap_ci
+
+    out = {}
+    for key, worst in FAILED_SCORES.items():
+        if not any(key in r for r in rows if not r.get("failed")):
+            continue
+        v = [worst if r.get("failed") else r.get(key) for r in rows]
+        v = [float("nan") if x is None else float(x) for x in v]
+        mean, lo, hi = bootstrap_ci(v, seed=seed)
+        out[key] = {"mean": mean, "ci_lo": lo, "ci_hi": hi, "n": sum(x == x for x in v)}
+    return out
 
 
 def _budget_line(cfg: dict[str, Any]) -> str:
@@ -77,10 +112,26 @@ def _plain(o: Any) -> Any:
     return o.item() if hasattr(o, "item") else str(o)
 
 
-def read_results(out: str | Path, ids: list[str] | None = None) -> list[dict[str, Any]]:
-    """Result rows (meta + metrics) of the finished episodes among `ids`, in `ids` order (None: all
-    of the run folder's, by id)."""
+def recorded_run_id(out: str | Path) -> str | None:
+    """The run id of out/run.json (None: no run.json, or one written before runs had ids)."""
+    path = Path(out) / "run.json"
+    return json.loads(path.read_text()).get("run_id") if path.is_file() else None
+
+
+def episodes_of_run(out: str | Path, run_id: str | None) -> dict[str, Path]:
+    """{episode id: folder} of the finished episodes under out/episodes that belong to the run
+    `run_id` (None: every one, for folders written before runs had ids). An episode left there by a
+    run with another config, store or checkpoint belongs to another run and is not read."""
     folders = {p.name: p for p in list_episodes(Path(out) / "episodes")}
+    if run_id is None:
+        return folders
+    return {k: p for k, p in folders.items() if json.loads((p / "meta.json").read_text()).get("run_id") == run_id}
+
+
+def read_results(out: str | Path, ids: list[str] | None = None) -> list[dict[str, Any]]:
+    """Result rows (meta + metrics) of the run's finished episodes among `ids`, in `ids` order
+    (None: all of the run's, by id); only episodes of the run recorded in out/run.json."""
+    folders = episodes_of_run(out, recorded_run_id(out))
     rows = []
     for sid in sorted(folders) if ids is None else ids:
         if sid in folders:

@@ -22,7 +22,10 @@ seed: 0                      # predictor randomness per episode: default_rng([se
 threads: 1                   # torch threads per worker
 resume: false                # true: skip episodes already in `out` (the run's config must match)
 progress: true
-out: outputs/closedloop/${planner.name}/${wm_run_name:${model.name},${oc.select:model._target_,''}}/${split}
+# One folder per setting that changes results: planner / model / compute setting / store / split, e.g.
+# outputs/closedloop/despot/lstm/fixed_planning-30hz-virtual-paper/demo/val. Other settings (seed, episode,
+# metrics) are in run.json, and resume=true refuses a folder whose run differs in any of them.
+out: outputs/closedloop/${planner.name}/${wm_run_name:${model.name},${oc.select:model._target_,''}}/${wm_setting:${planner.name},${oc.select:budget,null},${tick_rate},${profile}}/${wm_basename:${store}}/${split}
 
 # Compute budget per planning step (conf/experiment sets `budget`; wm_bench/closedloop/planning/budget.py).
 tick_rate: 30                # fixed_planning: time per step = 0.3 s x 30 / tick_rate
@@ -34,7 +37,9 @@ episode:
   planner_period: null       # s (null: the data's frame_dt, the prediction step)
   end_on_collision: true
   collision_grow: -0.5       # m: the ego box is shrunk by 0.5 m for the collision test (the release)
-  predictor_timeout_s: 10.0  # a predict call slower than this fails the episode (checked after it returns)
+  predictor_timeout_s: 10.0  # a predict call slower than this fails the episode (checked after it returns) ...
+  predictor_timeout_clock: ${clock}  # ... charged by the latency profile (virtual: the same episodes fail on
+                             # every machine) or measured (wall)
   fut_len: null              # predicted steps asked (null: the data's)
 
 metrics:

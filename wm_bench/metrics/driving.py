@@ -8,25 +8,36 @@ the planner did not see can still be hit. Overlap tests are shapely's ``intersec
 counts) of the ego box grown by ``buffer`` (round joins, as the release's ``polygon.buffer``).
 
 Safety, over the *processed* steps: every step where the ego is logged, up to and including the
-first collision step (the release stops there):
+first collision step (the release stops there). Names with ``_release`` keep the release's
+definition where the headline name now means what it says (docs/metrics.md):
 
-- ``collision``: the ego box shrunk by 0.5 m intersects an exo box. ``collision_rate`` =
-  1 / processed steps when there was one, else 0; ``collision_count`` = agents hit at that step.
+- ``collision``: 1.0 if the ego box shrunk by 0.5 m intersects an exo box at a processed step, else
+  0.0. ``collision_rate`` is the same 0/1 value, so its mean over episodes is the share of episodes
+  with a collision (the release's, ``collision_rate_release`` = 1 / processed steps when there was
+  one, else 0, makes a late collision count less than an early one); ``collision_count`` = agents
+  hit at the collision step. Per distance or time: `RATE_METRICS` (collisions per km over
+  ``distance_traveled``, per minute over ``processed_time_s`` = processed steps x frame_dt), ratios
+  of sums over episodes (`wm_bench.metrics.summary.summarize`'s ``ratios``).
 - ``near_miss_rate``: (agent, step) pairs hit by the ego box grown by 1 m, per processed step.
 - ``near_distance_rate``: (agent, step) pairs with centre distance < ``near_distance`` (3 m, about
   a lane width: ours; the release counted every agent), per processed step.
-- ``mean_min_ttc`` / ``mean_min_ttr``: at each step, for tau in ``ttc_times`` the ego box moved by
-  (tau + reaction) * v_ego and each exo box by tau * v_exo; an agent's time is the first tau with an
-  overlap; the step's value is the minimum over agents (inf if none). The mean is the sum of the
-  finite step minima over the processed steps (the release's formula: a step without any threat
-  adds 0). TTC uses reaction 0 (the release passed 1.0 to both); TTR uses ``reaction_time``.
-  ``ttc_step_rate`` / ``ttr_step_rate``: the share of processed steps with a finite value.
+- TTC / TTR: at each step, for tau in ``ttc_times`` the ego box moved by (tau + reaction) * v_ego and
+  each exo box by tau * v_exo; an agent's time is the first tau with an overlap; the step's value
+  is the minimum over agents, inf when no agent overlaps within the grid (a step without threat).
+  ``mean_min_ttc`` = mean of the step values over the *threatened* processed steps (finite value),
+  ``min_ttc`` = their minimum; both NaN when no step is threatened (no value, left out of a
+  summary's mean and of its n); ``ttc_threat_steps`` = how many steps were threatened and
+  ``ttc_step_rate`` = that share of the processed steps. ``mean_min_ttc_release`` = the release's
+  sum of the finite step values / processed steps (a step without threat adds 0, so a safer
+  episode can score lower). TTC uses reaction 0 (the release passed 1.0 to both); TTR (``*_ttr``,
+  ``ttr_*``, same definitions) uses ``reaction_time``.
 
 Efficiency and comfort use every step of ``steps``: ``avg_speed`` = mean |ego_speed|;
 ``tracking_error`` = mean over steps of the smallest non-zero distance to the first 5 points of the
 reference path; ``distance_traveled``; ``efficiency_time`` = 6 / avg_speed (the release's
-(dist / avg_speed) / (dist / 6)); with v = speed * (cos h, sin h) and dt = ``meta["frame_dt"]``:
-``acceleration`` = mean |diff(v) / dt|, ``mean_jerk`` = mean |diff(diff(v) / dt) / dt|,
+(dist / avg_speed) / (dist / 6)), inf for an ego that never moves (summaries count such episodes
+apart, ``n_inf``, and average the finite ones); with v = speed * (cos h, sin h) and
+dt = ``meta["frame_dt"]``: ``acceleration`` = mean |diff(v) / dt|, ``mean_jerk`` = mean |diff(diff(v) / dt) / dt|,
 ``lateral_acceleration`` = mean |diff(speed) * sin(diff(heading)) / dt| (the release's formula).
 
 P_drive per episode = mean of safety 1 - n(near_miss_rate), efficiency n(avg_speed) and comfort
@@ -62,6 +73,12 @@ P_DRIVE_METRICS = {"near_miss_rate": "lower", "avg_speed": "higher", "mean_jerk"
 FIXED_BOUNDS: dict[str, tuple[float, float]] = {"near_miss_rate": (0.0, 0.05), "avg_speed": (0.0, 6.0),
                                                "mean_jerk": (0.0, 10.0)}
 _NORM_EPS = 1e-6
+# Collisions per distance and per time, pooled over episodes: {name: (numerator, denominator, scale)}
+# = scale * sum(numerator) / sum(denominator) (`wm_bench.metrics.summary.summarize`'s ``ratios``).
+RATE_METRICS: dict[str, tuple[str, str, float]] = {
+    "collisions_per_km": ("collision", "distance_traveled", 1000.0),
+    "collisions_per_min": ("collision", "processed_time_s", 60.0),
+}
 
 
 def pair_hits(a: tuple[np.ndarray, ...], b: tuple[np.ndarray, ...], grow: float) -> np.ndarray:
@@ -184,8 +201,9 @@ def safety_metrics(tracks: DenseTracks, ego_speed: np.ndarray, *, collision_grow
 
     near = pair_hits(ego, exo, near_miss_grow) & proc
     close = (np.hypot(*(ego[0] - exo[0]).T) < near_distance) & proc
-    out = {"collision": float(collided), "collision_step": float(first) if collided else np.nan,
-           "collision_count": float((hit & (s == first)).sum()), "collision_rate": rate(1.0) if collided else 0.0,
+    out = {"collision": float(collided), "collision_rate": float(collided),
+           "collision_rate_release": rate(1.0) if collided else 0.0,
+           "collision_step": float(first) if collided else np.nan, "collision_count": float((hit & (s == first)).sum()),
            "processed_steps": float(n_proc), "near_miss_count": float(near.sum()), "near_miss_rate": rate(near.sum()),
            "near_distance_count": float(close.sum()), "near_distance_rate": rate(close.sum())}
     # The ego moves with its speed along its heading (the release); an exo agent with its logged
@@ -196,9 +214,12 @@ def safety_metrics(tracks: DenseTracks, ego_speed: np.ndarray, *, collision_grow
         t_hit = _first_hit_time(ego, exo, v_ego, v_exo, ttc_times, reaction)
         step_min = np.full(n_steps, np.inf)
         np.minimum.at(step_min, s[proc], t_hit[proc])
-        finite = np.isfinite(step_min)
-        out[f"mean_min_{name}"] = rate(step_min[finite].sum())
-        out[f"{name}_step_rate"] = rate(finite.sum())
+        threat = step_min[np.isfinite(step_min)]  # the threatened processed steps' values
+        out[f"mean_min_{name}"] = threat.mean() if threat.size else np.nan
+        out[f"min_{name}"] = threat.min() if threat.size else np.nan
+        out[f"{name}_threat_steps"] = float(threat.size)
+        out[f"{name}_step_rate"] = rate(threat.size)
+        out[f"mean_min_{name}_release"] = rate(threat.sum())  # no threat adds 0 (the release)
     return {k: float(v) for k, v in out.items()}
 
 
@@ -218,7 +239,9 @@ def driving_metrics(log: EpisodeLog, *, collision_grow: float = -0.5, near_miss_
     out = safety_metrics(tracks, speed, collision_grow=collision_grow,
                          near_miss_grow=near_miss_grow, near_distance=near_distance, ttc_times=ttc_times,
                          reaction_time=reaction_time)
-    out.update(_efficiency_comfort(steps, float(log.meta["frame_dt"])))
+    dt = float(log.meta["frame_dt"])
+    out["processed_time_s"] = out["processed_steps"] * dt
+    out.update(_efficiency_comfort(steps, dt))
     return out
 
 

@@ -16,7 +16,7 @@ from wm_bench.closedloop.runner import run_closed_loop, run_config
 from wm_bench.conf import CONF_DIR
 from wm_bench.data.store import ScenarioStore
 from wm_bench.errors import ValidationError
-from wm_bench.models.registry import register_resolvers
+from wm_bench.closedloop.runner import register_resolvers
 from wm_bench.sim.simulator import Simulator
 
 register_resolvers()

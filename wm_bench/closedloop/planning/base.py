@@ -49,6 +49,7 @@ class PlanContext:
     fut_len: int
     rng: np.random.Generator
     timeout_s: float | None = None
+    timeout_cost: Any = None  # rows -> charged seconds of a call (the virtual timeout); None: wall seconds
     budget: Any = None       # a started `budget.StepBudget` for this step (None: no budget)
     obs_len: int = 20        # history frames a predictor is given
 
@@ -109,9 +110,12 @@ def predict_rows(predictor: Any, ctx: PlanContext, rows: np.ndarray) -> tuple[Pr
                                f"[1, {rows.size}, K, {ctx.fut_len}, 2]")
     if not (np.isfinite(pred.trajectories).all() and np.isfinite(pred.probabilities).all()):
         raise PredictorFailure("predictor_nan", f"non-finite prediction at step {ctx.step}")
-    if ctx.timeout_s is not None and seconds > ctx.timeout_s:
-        raise PredictorFailure("predictor_timeout", f"predict took {seconds:.3f} s > {ctx.timeout_s} s "
-                               f"at step {ctx.step}")
+    if ctx.timeout_s is not None:
+        charged = seconds if ctx.timeout_cost is None else float(ctx.timeout_cost(int(rows.size)))
+        if charged > ctx.timeout_s:
+            how = "took" if ctx.timeout_cost is None else f"was charged (virtual clock, {rows.size} rows)"
+            raise PredictorFailure("predictor_timeout", f"predict {how} {charged:.3f} s > {ctx.timeout_s} s "
+                                   f"at step {ctx.step}")
     return pred, seconds
 
 

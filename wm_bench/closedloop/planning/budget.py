@@ -165,3 +165,17 @@ def budget_config(cfg: dict[str, Any]) -> Any:
     if bcfg.kind == "none" and cfg["planner"]["name"] == "despot":
         bcfg = BudgetConfig(kind="time", tick_rate=float(cfg.get("tick_rate") or 30.0), clock=bcfg.clock)
     return bcfg
+
+
+def setting_label(planner: str, budget: Mapping[str, Any] | None, tick_rate: float | None, profile: str | None) -> str:
+    """The compute setting of a run as a folder name a person can read: ``nobudget``,
+    ``fixed_planning-30hz-virtual-paper`` or ``fixed_prediction-1000calls-wall`` (the planner's
+    effective budget: DESPOT without one gets the release's time per move, `budget_config`).
+    The profile is named only where the virtual clock charges it."""
+    b = budget_config({"budget": dict(budget) if budget else None, "planner": {"name": planner},
+                       "tick_rate": tick_rate})
+    if b.kind == "none":
+        return "nobudget"
+    what = f"fixed_planning-{b.tick_rate:g}hz" if b.kind == "time" else f"fixed_prediction-{b.calls}calls"
+    return f"{what}-{b.clock}" + (f"-{profile or 'paper'}" if b.clock == "virtual" else "")
+
