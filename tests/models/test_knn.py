@@ -1,9 +1,11 @@
 """KNN / S-KNN: stored futures come back exactly, the fast index is exact in its reduced space,
-exact vs fast recall, the protocol (shapes, batching over S, mode order), checkpoints."""
+exact vs fast recall, the faiss and numba scan backends agree, the protocol (shapes, batching over
+S, mode order), checkpoints."""
 
 from __future__ import annotations
 
 import io
+import pickle
 
 import numpy as np
 import pytest
@@ -11,7 +13,8 @@ import torch
 
 from wm_bench.errors import ValidationError
 from wm_bench.models.knn import KNearestNeighbors, SocialKNN
-from wm_bench.models.knn_index import IVFIndex, exact_knn, principal_axes, recall
+from wm_bench.models import knn_index
+from wm_bench.models.knn_index import IVFIndex, choose_nprobe, exact_knn, principal_axes, recall, resolve_backend
 
 from tests.models._obs import kinematic_tracks, make_obs, synthetic_batch
 
@@ -77,6 +80,61 @@ def test_fast_index_is_exact_among_the_cells_it_probes():
     i, d = tiny.query(q, 6)
     assert (i >= 0).all() and (np.diff(d, axis=1) >= 0).all()
     assert all(len(set(row)) == 6 for row in i.tolist())
+
+
+def test_faiss_and_numba_backends_find_the_same_neighbours():
+    pytest.importorskip("faiss")
+    rng = np.random.default_rng(5)
+    base = (rng.normal(size=(8000, 40)) @ rng.normal(size=(40, 40)) * np.linspace(3, 0.1, 40)).astype(np.float32)
+    q = (rng.normal(size=(63, 40)) @ rng.normal(size=(40, 40))).astype(np.float32)
+    mean, axes = principal_axes(base)
+    centroids, cells = IVFIndex.coarse(base, mean, axes, 40, 16)
+    truth, _ = exact_knn(base, q, 6)
+    index = {b: IVFIndex(base, mean, axes, centroids, cells, nprobe=2, backend=b) for b in ("numba", "faiss")}
+    assert IVFIndex(base, mean, axes, centroids, cells, nprobe=2).backend == "faiss"  # auto, faiss importable
+    recalls = {}
+    for p in (1, 2, 4, 40):
+        (i_n, d_n), (i_f, d_f) = index["numba"].query(q, 6, nprobe=p), index["faiss"].query(q, 6, nprobe=p)
+        np.testing.assert_array_equal(i_f, i_n)
+        np.testing.assert_allclose(d_f, d_n, rtol=1e-12)
+        recalls[p] = (recall(i_n, truth), recall(i_f, truth))
+        assert recalls[p][0] == recalls[p][1]
+    assert recalls[1][0] < recalls[4][0] and recalls[40] == (1.0, 1.0), recalls
+    assert choose_nprobe(index["faiss"], 6) == choose_nprobe(index["numba"], 6)
+    # the shortlist of probed cells (rotated float32 distances) and the fallback for small cells
+    cells_q = index["numba"].probe(index["numba"].rotate32(q), 3)
+    a, b = index["numba"].query_cells(q, cells_q, 8), index["faiss"].query_cells(q, cells_q, 8)
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_allclose(a[1], b[1], rtol=1e-4)
+    tiny = [IVFIndex(base[:40], mean, axes, *IVFIndex.coarse(base[:40], mean, axes, 20, 16), nprobe=1, backend=b)
+            for b in ("numba", "faiss")]
+    np.testing.assert_array_equal(tiny[0].query(q, 6)[0], tiny[1].query(q, 6)[0])
+    # a worker's copy (pickle: the faiss object is rebuilt) searches alike
+    copy = pickle.loads(pickle.dumps(index["faiss"]))
+    np.testing.assert_array_equal(copy.query(q, 6)[0], index["faiss"].query(q, 6)[0])
+    # the model: same predictions with either backend, switched after the fit
+    xy = _scenes(60, 5)
+    model = _fit(SocialKNN(DT, index_backend="faiss"), xy)
+    obs = make_obs(_scenes(3, 5, seed=9)[:, :, :T])
+    pred = model.predict(obs)
+    assert model._state()[4].backend == "faiss"
+    model.index_backend = "numba"
+    np.testing.assert_array_equal(model.predict(obs).trajectories, pred.trajectories)
+    assert model._state()[4].backend == "numba"
+
+
+def test_backend_choice_without_faiss(monkeypatch):
+    monkeypatch.setattr(knn_index, "_FAISS", [None])  # as if `import faiss` failed
+    assert resolve_backend("auto") == "numba" and resolve_backend("numba") == "numba"
+    with pytest.raises(ImportError, match="faiss-cpu"):
+        resolve_backend("faiss")
+    with pytest.raises(ValueError, match="annoy"):
+        resolve_backend("annoy")
+    with pytest.raises(ValueError, match="index_backend"):
+        KNearestNeighbors(DT, index_backend="annoy")
+    xy = kinematic_tracks(np.random.default_rng(6), 300)
+    model = KNearestNeighbors(DT).fit(xy[:, :T], np.ones((300, T), bool), xy[:, T:])
+    assert model._state()[4].backend == "numba"
 
 
 def test_exact_search_matches_a_full_sort_and_fast_recall():

@@ -19,6 +19,9 @@ rotation and a sort: ~0.2 s for 200k samples).
 Search: `knn_exact=True` is brute force over every stored sample (as the release); the default is
 `knn_index.IVFIndex` (see there: exact search in the k-means cells nearest the query, the number
 of cells chosen on held-out stored samples for `target_recall`, then an exact re-rank).
+`index_backend` picks that index's scan ("auto": faiss when importable, else the numba kernel;
+"faiss" / "numba" to force one): the same cells, nprobe and neighbours either way, so it is not
+part of the checkpoint.
 
 S-KNN neighbours: for training, the sample's neighbours in the `AgentBatch` (tracks present at the
 last history frame within 50 m, at most 32 - the data module's selection); in `predict`, the same
@@ -38,7 +41,7 @@ from wm_bench.errors import ValidationError
 from wm_bench.models.adapt import scene_neighbors
 from wm_bench.models.features import (ArgoInputs, SocialParams, argoverse_inputs, flatten_column_major,
                                       future_offsets, offsets_to_positions)
-from wm_bench.models.knn_index import IVFIndex, choose_nprobe, exact_knn, principal_axes
+from wm_bench.models.knn_index import BACKENDS, IVFIndex, choose_nprobe, exact_knn, principal_axes
 from wm_bench.models.protocol import Observation, Prediction, check_compatible, sort_modes
 
 _FITTED = ("train_inputs", "train_futures", "input_mean", "input_scale", "pca_mean", "pca_axes", "ivf_centroids",
@@ -67,10 +70,13 @@ class KNearestNeighbors(torch.nn.Module):
                  social: bool = False, knn_exact: bool = False, standardize: bool = False,
                  probabilities: str = "uniform", index_cells: int = 0, index_probes: int = 0,
                  coarse_dims: int = 24, shortlist: int = 8, target_recall: float = 0.9, neighbor_radius: float = 50.0, max_neighbors: int = 32,
-                 social_params: dict | None = None, seed: int = 0) -> None:
+                 social_params: dict | None = None, seed: int = 0, index_backend: str = "auto") -> None:
         super().__init__()
         if probabilities not in ("uniform", "distance"):
             raise ValueError(f"probabilities {probabilities!r} is not 'uniform' or 'distance'")
+        if index_backend not in BACKENDS:
+            raise ValueError(f"index_backend {index_backend!r} is not one of {', '.join(BACKENDS)}")
+        self.index_backend = index_backend
         self.frame_dt, self.obs_len, self.fut_len, self.num_modes = float(frame_dt), int(obs_len), int(fut_len), int(num_modes)
         self.social, self.knn_exact, self.standardize = bool(social), bool(knn_exact), bool(standardize)
         self.probabilities, self.seed = probabilities, int(seed)
@@ -160,7 +166,7 @@ class KNearestNeighbors(torch.nn.Module):
         pmean, axes = principal_axes(base, seed=self.seed)
         cells = self.index_cells if self.index_cells > 0 else int(np.clip(base.shape[0] // 100, 1, 2048))
         centroids, assigned = IVFIndex.coarse(base, pmean, axes, cells, self.coarse_dims, self.seed)
-        index = IVFIndex(base, pmean, axes, centroids, assigned, 1, self.shortlist)
+        index = IVFIndex(base, pmean, axes, centroids, assigned, 1, self.shortlist, self.index_backend)
         if self.index_probes > 0:
             nprobe, rec = self.index_probes, float("nan")
         else:
@@ -174,7 +180,7 @@ class KNearestNeighbors(torch.nn.Module):
         self.ivf_nprobe = torch.tensor(int(index.nprobe), dtype=torch.int64)
         self.index_recall = torch.tensor(rec, dtype=torch.float64)
         base_sq = np.einsum("md,md->m", base, base)
-        self._cache = ((self.train_inputs.data_ptr(), self.num_stored), base, base_sq, fut, index)
+        self._cache = ((self.train_inputs.data_ptr(), self.num_stored, self.index_backend), base, base_sq, fut, index)
 
     def fit(self, *arrays: Any, **kw: Any) -> "KNearestNeighbors":
         """`fit_arrays(...)` then `fit_end()`."""
@@ -184,8 +190,9 @@ class KNearestNeighbors(torch.nn.Module):
 
     # ---- search ---------------------------------------------------------------------------------
     def _state(self) -> tuple:
-        """(key, stored features, their squared norms, futures, IVFIndex), rebuilt after a load."""
-        key = (self.train_inputs.data_ptr(), self.num_stored)
+        """(key, stored features, their squared norms, futures, IVFIndex), rebuilt after a load or a
+        change of `index_backend`."""
+        key = (self.train_inputs.data_ptr(), self.num_stored, self.index_backend)
         if self._cache is None or self._cache[0] != key:
             if self.num_stored == 0:
                 raise ValidationError(f"model {self.name!r} holds no training samples", field="train_inputs",
@@ -193,7 +200,7 @@ class KNearestNeighbors(torch.nn.Module):
             base = self.train_inputs.detach().cpu().numpy()
             index = IVFIndex(base, self.pca_mean.cpu().numpy(), self.pca_axes.cpu().numpy(),
                              self.ivf_centroids.cpu().numpy(), self.train_cells.cpu().numpy(),
-                             int(self.ivf_nprobe), self.shortlist)
+                             int(self.ivf_nprobe), self.shortlist, self.index_backend)
             self._cache = (key, base, np.einsum("md,md->m", base, base), self.train_futures.cpu().numpy(), index)
         return self._cache
 

@@ -20,6 +20,17 @@ is slower than brute force, while the cells prune by the dominant axes and still
 candidate in all D dims. `choose_nprobe` picks nprobe on held-out stored samples (leave-one-out
 queries) for a target recall, deterministically. Ties everywhere break by stored index, so the
 order is reproducible and nearest-first.
+
+Scan backends (`IVFIndex(backend=...)`, a query-time choice: the cells, nprobe and checkpoint are
+the same): "numba" is the early-abandoning kernel above; "faiss" hands the scan of the probed
+cells to a faiss `IndexIVFFlat` holding the same rotated members in the same cells
+(`search_preassigned` with this index's probe order), then the same float64 re-rank. Both return
+the exact k-NN among the probed cells, so their neighbours agree up to the float32 rounding noted
+above (bench/knn.py, docs/benchmarks.md: the faiss scan was x1.02-1.34 as fast in most runs at
+D = 40 and 100, a tie where many cells are probed at D = 100). "auto" (the default) is faiss when
+`import faiss` works (pip install faiss-cpu), numba otherwise. faiss runs its OpenMP threads as
+configured (OMP_NUM_THREADS / faiss.omp_set_num_threads; each query's result is the same for any
+thread count); the index does not change them.
 """
 
 from __future__ import annotations
@@ -29,6 +40,30 @@ import wm_bench.jitcache  # noqa: F401  (before any @njit: caches keyed on all n
 from numba import njit
 
 PROBES = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048)
+BACKENDS = ("auto", "faiss", "numba")
+_FAISS: list = []  # [module or None], filled by the first `faiss_module` call
+
+
+def faiss_module():
+    """The faiss module, or None when it is not importable (imported once, on first use)."""
+    if not _FAISS:
+        try:
+            import faiss
+        except ImportError:
+            faiss = None
+        _FAISS.append(faiss)
+    return _FAISS[0]
+
+
+def resolve_backend(backend: str) -> str:
+    """"faiss" or "numba" for a `BACKENDS` name ("auto": faiss when importable)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"index backend {backend!r} is not one of {', '.join(BACKENDS)}")
+    if backend == "auto":
+        return "faiss" if faiss_module() is not None else "numba"
+    if backend == "faiss" and faiss_module() is None:
+        raise ImportError("index backend 'faiss' needs faiss (pip install faiss-cpu); 'auto' falls back to numba")
+    return backend
 
 
 
@@ -185,22 +220,51 @@ class IVFIndex:
         base: [M, D] float32 stored features; mean [D], axes [D, D]: `principal_axes` of base.
         centroids: [C, c] cell centres in the first c rotated coordinates; cells: [M] cell of each row.
         nprobe: cells searched per query (the nearest centres first).
+        backend: the scan of the probed cells, one of `BACKENDS` (module doc): the same neighbours.
     """
 
     def __init__(self, base: np.ndarray, mean: np.ndarray, axes: np.ndarray, centroids: np.ndarray,
-                 cells: np.ndarray, nprobe: int, shortlist: int = 8) -> None:
+                 cells: np.ndarray, nprobe: int, shortlist: int = 8, backend: str = "auto") -> None:
         self.base, self.mean, self.axes, self.centroids = base, mean, axes, centroids
         self.nprobe = max(1, min(int(nprobe), centroids.shape[0]))
         self.shortlist = int(shortlist)
-        perm = np.argsort(cells, kind="stable")
+        self.backend = resolve_backend(backend)
+        self.cells = np.ascontiguousarray(cells, dtype=np.int64)
+        perm = np.argsort(self.cells, kind="stable")
         self.perm = perm.astype(np.int64)
-        self.starts = np.searchsorted(cells[perm], np.arange(centroids.shape[0] + 1)).astype(np.int64)
+        self.starts = np.searchsorted(self.cells[perm], np.arange(centroids.shape[0] + 1)).astype(np.int64)
         self._mean32, self._axes32 = mean.astype(np.float32), axes.astype(np.float32)
         self._c32 = np.ascontiguousarray(centroids.T, dtype=np.float32)  # [c, C]
         self._csq = np.einsum("cd,cd->c", centroids, centroids).astype(np.float32)
-        z = self.rotate32(base)[perm]
+        self._build_scan()
+
+    def _build_scan(self) -> None:
+        """The scan's copy of the rotated members: numba's head/tail arrays in cell order, or a faiss
+        IndexIVFFlat with the same cells (not picklable: rebuilt by __setstate__)."""
+        self.zh = self.zt = self._ivf = None
+        z = self.rotate32(self.base)
+        if self.backend == "faiss":
+            faiss = faiss_module()
+            M, D = z.shape
+            ivf = faiss.IndexIVFFlat(faiss.IndexFlatL2(D), D, self.centroids.shape[0])
+            ivf.is_trained = True  # its quantiser is never asked: the cells come from `probe`
+            z, ids = np.ascontiguousarray(z), np.arange(M, dtype=np.int64)
+            ivf.add_core(M, faiss.swig_ptr(z), faiss.swig_ptr(ids), faiss.swig_ptr(self.cells))  # copies
+            self._ivf = ivf
+            return
+        z = z[self.perm]
         head = min(16, z.shape[1] - z.shape[1] % 4)
         self.zh, self.zt = np.ascontiguousarray(z[:, :head]), np.ascontiguousarray(z[:, head:])
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_ivf"] = None  # a SWIG object: rebuilt from base and cells
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        if self.backend == "faiss":
+            self._build_scan()
 
     @staticmethod
     def coarse(base: np.ndarray, mean: np.ndarray, axes: np.ndarray, cells: int, dims: int = 24,
@@ -229,14 +293,23 @@ class IVFIndex:
         sel = np.argpartition(d, nprobe - 1, axis=1)[:, :nprobe]
         return np.ascontiguousarray(np.take_along_axis(sel, np.argsort(np.take_along_axis(d, sel, 1), 1), 1))
 
+    def _scan(self, zq: np.ndarray, cells: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
+        """The m nearest of rotated float32 queries zq [Q, D] among the members of cells [Q, p]:
+        idx [Q, m] (-1 padded), squared float32 distances [Q, m]; by the index's backend."""
+        cells = np.ascontiguousarray(cells, dtype=np.int64)
+        if self._ivf is not None:
+            self._ivf.nprobe = cells.shape[1]
+            dist, idx = self._ivf.search_preassigned(zq, m, cells, None)
+            return idx, dist
+        idx = np.empty((zq.shape[0], m), np.int64)
+        dist = np.empty((zq.shape[0], m), np.float32)
+        _scan_kernel(self.zh, self.zt, self.starts, self.perm, zq, cells, m, idx, dist)
+        return idx, dist
+
     def query_cells(self, queries: np.ndarray, cells: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
         """The m nearest among the members of cells [Q, p]: idx [Q, m] (-1 padded), squared float32
         distances [Q, m] in rotated coordinates."""
-        zq = self.rotate32(queries)
-        idx = np.empty((queries.shape[0], m), np.int64)
-        dist = np.empty((queries.shape[0], m), np.float32)
-        _scan_kernel(self.zh, self.zt, self.starts, self.perm, zq, np.ascontiguousarray(cells, dtype=np.int64), m, idx, dist)
-        return idx, dist
+        return self._scan(np.ascontiguousarray(self.rotate32(queries)), cells, m)
 
     def query(self, queries: np.ndarray, k: int, nprobe: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """k nearest (exact float64 distances, ties by index) among the `nprobe` nearest cells; a query
@@ -245,15 +318,12 @@ class IVFIndex:
         k = min(k, M)
         m = min(max(k, self.shortlist), M)
         p = self.nprobe if nprobe is None else max(1, min(int(nprobe), C))
-        zq = zq32 = self.rotate32(queries)
-        idx = np.empty((queries.shape[0], m), np.int64)
-        d2 = np.empty((queries.shape[0], m), np.float32)
-        _scan_kernel(self.zh, self.zt, self.starts, self.perm, zq32, self.probe(zq, p), m, idx, d2)
+        zq = np.ascontiguousarray(self.rotate32(queries))
+        idx, _ = self._scan(zq, self.probe(zq, p), m)
         short = np.flatnonzero((idx < 0).any(1))
         while short.size:
             p = min(2 * p, C)
-            i, d = np.empty((short.size, m), np.int64), np.empty((short.size, m), np.float32)
-            _scan_kernel(self.zh, self.zt, self.starts, self.perm, zq32[short], self.probe(zq[short], p), m, i, d)
+            i, _ = self._scan(zq[short], self.probe(zq[short], p), m)
             idx[short] = i
             short = short[(i < 0).any(1)]
         return _rerank(self.base, queries, idx, k)
