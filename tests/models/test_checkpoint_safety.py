@@ -11,20 +11,17 @@ import numpy as np
 import pytest
 import pytorch_lightning as pl
 import torch
-from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from wm_bench.conf import CONF_DIR
 from wm_bench.data.samples import SampleConfig
 from wm_bench.data.store import ScenarioStore
 from wm_bench.errors import DataError
 from wm_bench.evaluation import predictor_for
 from wm_bench.models.checkpoint import CheckpointRefused, load_checkpoint, load_predictor
 from wm_bench.models.module import PredictorModule, plain_values
-from wm_bench.models.registry import register_resolvers
 from wm_bench.models.training import train
 
-from tests.models._store import write_store
+from tests.models.test_train_evaluate import compose_train, one_thread, store  # noqa: F401  (fixtures)
 
 
 class RunsCode:
@@ -35,27 +32,6 @@ class RunsCode:
 
     def __reduce__(self):
         return os.system, (f"touch {self.marker}",)
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
-@pytest.fixture(scope="module")
-def store(tmp_path_factory) -> Path:
-    return write_store(tmp_path_factory.mktemp("store"))
-
-
-def compose_train(store: Path, runs: Path, *overrides: str):
-    register_resolvers()
-    with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):
-        return compose("train", overrides=[f"store={store}", f"runs_root={runs}", "progress=none",
-                                           "trainer.enable_model_summary=false", "trainer.max_epochs=1",
-                                           "trainer.limit_train_batches=2", "loader.batch_size=16", *overrides])
 
 
 def toy(name: str) -> list[str]:
