@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
@@ -163,9 +164,18 @@ def test_maps_by_name_path_or_folder(realdata: Path, tmp_path: Path) -> None:
     with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):
         cfg = compose("generate", overrides=["data=alignment_10hz"])
     gen = GenerateConfig.from_dict(OmegaConf.to_container(cfg.data, resolve=True))
-    assert gen.collect.frame_dt == 0.1 and gen.maps == ("beijing", "chandni_chowk")
-    assert [locate_map(m, gen.map_dirs)[1] for m in gen.maps] == [summit / "beijing.net.xml",
-                                                                  summit / "chandni_chowk.net.xml"]
+    four = ("beijing", "chandni_chowk", "magic", "shi_men_er_lu")  # the release's maps (protocol 1.3)
+    assert gen.collect.frame_dt == 0.1 and gen.maps == four
+    assert [locate_map(m, gen.map_dirs)[1] for m in gen.maps] == [summit / f"{m}.net.xml" for m in four]
+
+
+def test_episodes_draw_their_map_uniformly_over_the_four() -> None:
+    # collect_episode's first draw from the episode's generator picks the map: over 2,000 episodes of
+    # the alignment preset each of the four maps gets 500 +- 4 standard deviations (about 78).
+    from wm_bench.closedloop.collection.collect import episode_rng
+
+    counts = np.bincount([int(episode_rng(0, e).integers(4)) for e in range(2000)], minlength=4)
+    assert counts.sum() == 2000 and (np.abs(counts - 500) < 78).all(), counts
 
 
 def test_cli_end_to_end(tmp_path: Path) -> None:

@@ -4,4 +4,4 @@ defaults:
   - _self_
 name: alignment_10hz
 frame_dt: 0.1
-num_episodes: 6500        # ~9.2 windows per 60 s episode at 10 Hz
+num_episodes: 7600        # 7.92 windows per 60 s episode at 10 Hz on the four maps (100 episodes measured 2026-12-22)

@@ -13,6 +13,7 @@ pruning_constant: 0.001     # lambda: every expanded action node pays it (regula
 xi: 0.97                    # weighted excess uncertainty: WEU = gap - xi x (|scenarios| / K) x gap(root)
 max_policy_sim_len: 20      # default-policy rollout steps (also bounded by search_depth - depth)
 node_cap: 4000              # ours: belief nodes per step at most (memory ~2.7 kB x node_cap with 20 agents)
+max_trials: null            # trials per step at most (null: none; the release's gamma_1threads logs ~20 per tree)
 target_gap: 1.0e-6          # stop when the root's upper - lower bound is this small
 exo_mode: top               # top: every scenario follows the most likely mode (release) | sample: a mode per
                             # row drawn from the scenario's stream with the predicted probabilities

@@ -104,6 +104,16 @@ def test_node_cap_bounds_the_tree(straight, warm_sim) -> None:
     assert big.plan(context(stopped_car_scene(straight), straight, big)).stats["nodes"] > 450
 
 
+def test_max_trials_bounds_the_search(straight, warm_sim) -> None:
+    capped = DespotPlanner(cv(), max_trials=20)  # the release's gamma_1threads trees: ~20 trials
+    out = capped.plan(context(stopped_car_scene(straight), straight, capped))
+    assert out.stats["trials"] == 20 and out.stats["nodes"] < 4000
+    free = DespotPlanner(cv())  # no cap: the node cap stops it (694 trials measured)
+    assert free.plan(context(stopped_car_scene(straight), straight, free)).stats["trials"] > 100
+    with pytest.raises(ValueError, match="max_trials"):
+        DespotPlanner(cv(), max_trials=0)
+
+
 def test_options_trajectory_hold_and_sample(straight, warm_sim) -> None:
     budget = BudgetConfig(kind="calls", calls=100)
     traj = DespotPlanner(cv(), exo_step="trajectory", node_cap=300)

@@ -43,6 +43,7 @@ class SearchConfig:
     xi: float = 0.97
     max_policy_sim_len: int = 20
     node_cap: int = 4000
+    max_trials: int | None = None  # trials per planning step at most (None: until the cap, budget or gap)
     target_gap: float = 1e-6
     exo_mode: str = "top"
     exo_step: str = "first_point"
@@ -55,6 +56,8 @@ class SearchConfig:
                 raise ValueError(f"despot {name}={value!r}: expected one of {allowed}")
         if self.num_scenarios < 1 or self.search_depth < 1:
             raise ValueError("despot num_scenarios and search_depth must be >= 1")
+        if self.max_trials is not None and self.max_trials < 1:
+            raise ValueError(f"despot max_trials={self.max_trials}: expected >= 1 or null")
 
 
 @dataclass(frozen=True, eq=False)
@@ -234,7 +237,9 @@ class Search:
             self.root_traj = np.ascontiguousarray(fut[:, :self.N])
         self._set_bounds(np.zeros(1, np.int64), None, None)
         stop = False
-        while not stop and not self._exhausted() and t.up[0] - t.lo[0] > self.cfg.target_gap:
+        cap = self.cfg.max_trials
+        while (not stop and not self._exhausted() and t.up[0] - t.lo[0] > self.cfg.target_gap
+               and (cap is None or self.counts["trials"] < cap)):
             b, progressed = 0, False
             while t.depth[b] < self.cfg.search_depth and t.live(b).size:
                 if not t.expanded(b):
