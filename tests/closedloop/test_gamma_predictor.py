@@ -47,3 +47,34 @@ def test_an_unknown_key_is_an_error_naming_the_keys_gamma_takes() -> None:
         build_predictor({"name": "gamma", "substep": 2}, frame_dt=0.3, obs_len=20, fut_len=30)
     with pytest.raises(TypeError, match="substep"):  # no **unused swallows it any more
         GammaPredictor(frame_dt=0.3, substep=2)
+
+
+def _random_scenes(rng: np.random.Generator, S: int, N: int, T: int = 20) -> Observation:
+    """S scenes of N rows with gaps, padding rows, an agent never observed and missing fields."""
+    xy = rng.normal(0, 0.75, (S, N, T, 2)).cumsum(2) + rng.normal(0, 20, (S, N, 1, 2))
+    valid = rng.random((S, N, T)) > 0.2
+    valid[:, 0] = False
+    vel = rng.normal(0, 3, (S, N, T, 2))
+    vel[rng.random((S, N, T)) < 0.3] = np.nan
+    heading = rng.uniform(-3, 3, (S, N, T))
+    heading[rng.random((S, N, T)) < 0.3] = np.nan
+    length, width = rng.uniform(0.5, 5, (S, N)), rng.uniform(0.5, 2, (S, N))
+    length[rng.random((S, N)) < 0.3] = np.nan
+    return Observation(xy=xy, valid=valid, heading=heading, velocity=vel,
+                       object_type=rng.choice([1, 2, 3, 4, 5, 6], (S, N)).astype(np.int8),
+                       agent_mask=rng.random((S, N)) > 0.1, ego_row=np.full(S, N - 1), frame_dt=0.3, fut_len=30,
+                       graph=None, rng=rng, length=length, width=width)
+
+
+def test_scenes_batched_in_one_call_equal_each_scene_alone() -> None:
+    # A DESPOT search asks for K scenes per node in one call (one numba solve for all of them): the
+    # batch must be exactly the scenes predicted one by one.
+    rng = np.random.default_rng(3)
+    gamma = GammaPredictor(0.3)
+    obs = _random_scenes(rng, 6, 14)
+    for steps in (1, 6, 30):
+        batch = gamma.predict_steps(obs, steps).trajectories
+        for s in range(6):
+            one = Observation(**{k: (v[s:s + 1] if isinstance(v, np.ndarray) else v) for k, v in vars(obs).items()})
+            np.testing.assert_array_equal(batch[s:s + 1], gamma.predict_steps(one, steps).trajectories)
+        assert (batch[:, 0] == 0).all()  # the agent never observed stays at the origin

@@ -33,6 +33,10 @@ _PED = int(AgentKind.PEDESTRIAN)
 # Extents where the data has none: the metrics' defaults of each GAMMA kind's type.
 _SIZE = {k: DEFAULT_EXTENT[t] for k, t in ((AgentKind.CAR, ObjectType.VEHICLE), (AgentKind.BICYCLE, ObjectType.CYCLIST),
                                           (AgentKind.PEDESTRIAN, ObjectType.PEDESTRIAN))}
+_DEFAULT_LENGTH = np.zeros(max(_SIZE) + 1)
+_DEFAULT_WIDTH = np.zeros(max(_SIZE) + 1)
+for _k, (_l, _w) in _SIZE.items():
+    _DEFAULT_LENGTH[_k], _DEFAULT_WIDTH[_k] = _l, _w
 
 
 class GammaPredictor:
@@ -51,53 +55,63 @@ class GammaPredictor:
         return self.predict_steps(obs, obs.fut_len)
 
     def predict_steps(self, obs: Observation, steps: int) -> Prediction:
-        """The first `steps` future frames only (a search that uses the first point asks for 1)."""
+        """The first `steps` future frames only (a search that uses the first point asks for 1).
+
+        All S scenes are prepared at once (vectorised over every row) and simulated by one numba
+        call: a DESPOT search asks for K scenes per expanded node, tens of thousands of times an
+        episode, so nothing here may cost Python time per scene or per agent. Agents never
+        observed stay at the origin."""
         S, N = obs.shape[:2]
         out = np.zeros((S, N, 1, steps, 2))
-        for s in range(S):
-            out[s, :, 0] = self._scene(obs, s, steps)
+        valid = obs.valid & obs.agent_mask[:, :, None]
+        T = valid.shape[2]
+        seen = valid.any(2)
+        scene, row = np.nonzero(seen)  # scene-major: each scene's rows contiguous, in row order
+        if scene.size == 0:
+            return Prediction(out, np.ones((S, N, 1)))
+        last = T - 1 - np.argmax(valid[scene, row, ::-1], axis=1)
+        pos = obs.xy[scene, row, last]
+        vel = obs.velocity[scene, row, last]
+        prev = np.maximum(last - 1, 0)
+        has_prev = valid[scene, row, prev] & (prev < last)
+        diff = (pos - obs.xy[scene, row, prev]) / self.frame_dt
+        vel = np.where(np.isfinite(vel).all(-1, keepdims=True), vel, np.where(has_prev[:, None], diff, 0.0))
+        heading = obs.heading[scene, row, last]
+        heading = np.where(np.isfinite(heading), heading, np.arctan2(vel[:, 1], vel[:, 0]))
+        kind = _KIND[obs.object_type[scene, row].astype(np.int64)]
+        length, width = _DEFAULT_LENGTH[kind], _DEFAULT_WIDTH[kind]
+        if obs.length is not None and obs.width is not None:
+            ol, ow = obs.length[scene, row], obs.width[scene, row]
+            length, width = np.where(np.isfinite(ol), ol, length), np.where(np.isfinite(ow), ow, width)
+        starts = np.searchsorted(scene, np.arange(S + 1)).astype(np.int64)
+        a, p, f = self.params.for_agents(kind), self.params, self.params.flags
+        fut = np.empty((scene.size, steps, 2))
+        _rollout_scenes(starts, np.ascontiguousarray(pos, dtype=np.float64), np.ascontiguousarray(vel, dtype=np.float64),
+                        np.ascontiguousarray(heading, dtype=np.float64), np.ascontiguousarray(length, dtype=np.float64),
+                        np.ascontiguousarray(width, dtype=np.float64), kind,
+                        np.array([p.vehicle_front_ext, p.vehicle_rear_ext, p.vehicle_side_ext, p.pedestrian_size]),
+                        a.radius, a.max_speed, a.neighbor_dist, np.ascontiguousarray(a.max_neighbors, dtype=np.int64),
+                        a.time_horizon, a.r_front, a.r_rear, a.res_dec_rate, a.tracking_angle,
+                        np.ascontiguousarray(a.cone, dtype=np.bool_), float(p.max_sideward_speed),
+                        self.frame_dt / self.substeps, self.substeps, f.polygon, f.kinematics, f.responsibility,
+                        f.attention, f.attention_to_box, f.hard_cone, fut)
+        out[scene, row, 0] = fut
         return Prediction(out, np.ones((S, N, 1)))
 
-    def _scene(self, obs: Observation, s: int, steps: int) -> np.ndarray:
-        """[N, steps, 2] futures of scene s (agents never observed stay at the origin)."""
-        valid = obs.valid[s] & obs.agent_mask[s][:, None]
-        T = valid.shape[1]
-        seen = valid.any(1)
-        last = np.where(seen, T - 1 - np.argmax(valid[:, ::-1], axis=1), 0)
-        rows = np.flatnonzero(seen)
-        fut = np.zeros((obs.shape[1], steps, 2))
-        if rows.size == 0:
-            return fut
-        pos = obs.xy[s, rows, last[rows]].copy()
-        vel = obs.velocity[s, rows, last[rows]].copy()
-        prev = np.maximum(last[rows] - 1, 0)
-        has_prev = valid[rows, prev] & (prev < last[rows])
-        diff = (pos - obs.xy[s, rows, prev]) / self.frame_dt
-        vel = np.where(np.isfinite(vel).all(-1, keepdims=True), vel, np.where(has_prev[:, None], diff, 0.0))
-        heading = obs.heading[s, rows, last[rows]].copy()
-        heading = np.where(np.isfinite(heading), heading, np.arctan2(vel[:, 1], vel[:, 0]))
-        kind = _KIND[obs.object_type[s, rows].astype(np.int64)]
-        length, width = self._sizes(obs, s, rows, kind)
-        a, p, f = self.params.for_agents(kind), self.params, self.params.flags
-        out = np.empty((rows.size, steps, 2))
-        _rollout(np.ascontiguousarray(pos), np.ascontiguousarray(vel), np.ascontiguousarray(heading), length, width,
-                 kind, np.array([p.vehicle_front_ext, p.vehicle_rear_ext, p.vehicle_side_ext, p.pedestrian_size]),
-                 a.radius, a.max_speed, a.neighbor_dist, np.ascontiguousarray(a.max_neighbors, dtype=np.int64),
-                 a.time_horizon, a.r_front, a.r_rear, a.res_dec_rate, a.tracking_angle,
-                 np.ascontiguousarray(a.cone, dtype=np.bool_), float(p.max_sideward_speed),
-                 self.frame_dt / self.substeps, self.substeps, f.polygon, f.kinematics, f.responsibility, f.attention,
-                 f.attention_to_box, f.hard_cone, out)
-        fut[rows] = out
-        return fut
 
-    @staticmethod
-    def _sizes(obs: Observation, s: int, rows: np.ndarray, kind: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        default = np.array([_SIZE[AgentKind(k)] for k in kind]).reshape(-1, 2)
-        if obs.length is None or obs.width is None:
-            return default[:, 0], default[:, 1]
-        length, width = obs.length[s, rows], obs.width[s, rows]
-        return (np.where(np.isfinite(length), length, default[:, 0]),
-                np.where(np.isfinite(width), width, default[:, 1]))
+@njit(cache=True)
+def _rollout_scenes(starts, pos, vel, heading, length, width, kind, box, radius, max_speed, ndist, maxn, tau, r_front,
+                    r_rear, rdec, track, cone, max_side, dt, substeps, polygon, kinematics, responsibility, attention,
+                    to_box, hard_cone, out) -> None:
+    """`_rollout` of each scene, rows starts[s]:starts[s + 1] of the flat per-agent arrays (in place)."""
+    for s in range(starts.size - 1):
+        a, b = starts[s], starts[s + 1]
+        if a == b:
+            continue
+        _rollout(pos[a:b], vel[a:b], heading[a:b], length[a:b], width[a:b], kind[a:b], box, radius[a:b],
+                 max_speed[a:b], ndist[a:b], maxn[a:b], tau[a:b], r_front[a:b], r_rear[a:b], rdec[a:b], track[a:b],
+                 cone[a:b], max_side, dt, substeps, polygon, kinematics, responsibility, attention, to_box, hard_cone,
+                 out[a:b])
 
 
 @njit(cache=True)
