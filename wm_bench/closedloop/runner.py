@@ -4,8 +4,10 @@ Each episode is a task (`run_task`, a pure function of its arguments) on the exe
 processes and Ray give the same logs. A worker builds the store, the simulator parameters, the
 predictor and the planner once (`_worker`) and, per episode: runs it, computes its metrics,
 writes its Rerun recording and then its log (the log folder last: a finished episode is one whose
-folder exists, so ``resume=true`` skips exactly those). The run's summary is made from the
-episode folders on disk, so a resumed run reports every episode, old and new.
+folder exists and whose meta.json carries the run's id, so ``resume=true`` skips exactly those).
+The run's summary is made from the run's episode folders on disk, so a resumed run reports every
+episode, old and new, and nothing another run left in the folder. ``ckpt=auto`` is resolved once,
+before dispatch, and run.json records the config, the store and the checkpoint (`run_identity`).
 
 The simulator parameters are the store's (its generation.json); when conf/sim has changed since
 the store was generated, the logging policy no longer replays the data exactly and the summary
