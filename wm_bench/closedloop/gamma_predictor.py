@@ -57,38 +57,25 @@ class GammaPredictor:
     def predict_steps(self, obs: Observation, steps: int) -> Prediction:
         """The first `steps` future frames only (a search that uses the first point asks for 1).
 
-        All S scenes are prepared at once (vectorised over every row) and simulated by one numba
-        call: a DESPOT search asks for K scenes per expanded node, tens of thousands of times an
+        All S scenes are prepared (`_prepare`) and simulated (`_rollout_scenes`) by two numba calls: a DESPOT search asks for K scenes per expanded node, tens of thousands of times an
         episode, so nothing here may cost Python time per scene or per agent. Agents never
         observed stay at the origin."""
         S, N = obs.shape[:2]
         out = np.zeros((S, N, 1, steps, 2))
-        valid = obs.valid & obs.agent_mask[:, :, None]
-        T = valid.shape[2]
-        seen = valid.any(2)
-        scene, row = np.nonzero(seen)  # scene-major: each scene's rows contiguous, in row order
+        nan = np.full((S, N), np.nan)
+        scene, row, pos, vel, heading, kind, length, width = _prepare(
+            np.ascontiguousarray(obs.xy, dtype=np.float64), np.ascontiguousarray(obs.valid, dtype=np.bool_),
+            np.ascontiguousarray(obs.agent_mask, dtype=np.bool_), np.ascontiguousarray(obs.velocity, dtype=np.float64),
+            np.ascontiguousarray(obs.heading, dtype=np.float64), np.ascontiguousarray(obs.object_type, dtype=np.int64),
+            np.ascontiguousarray(nan if obs.length is None or obs.width is None else obs.length, dtype=np.float64),
+            np.ascontiguousarray(nan if obs.length is None or obs.width is None else obs.width, dtype=np.float64),
+            _KIND, _DEFAULT_LENGTH, _DEFAULT_WIDTH, float(self.frame_dt))
         if scene.size == 0:
             return Prediction(out, np.ones((S, N, 1)))
-        last = T - 1 - np.argmax(valid[scene, row, ::-1], axis=1)
-        pos = obs.xy[scene, row, last]
-        vel = obs.velocity[scene, row, last]
-        prev = np.maximum(last - 1, 0)
-        has_prev = valid[scene, row, prev] & (prev < last)
-        diff = (pos - obs.xy[scene, row, prev]) / self.frame_dt
-        vel = np.where(np.isfinite(vel).all(-1, keepdims=True), vel, np.where(has_prev[:, None], diff, 0.0))
-        heading = obs.heading[scene, row, last]
-        heading = np.where(np.isfinite(heading), heading, np.arctan2(vel[:, 1], vel[:, 0]))
-        kind = _KIND[obs.object_type[scene, row].astype(np.int64)]
-        length, width = _DEFAULT_LENGTH[kind], _DEFAULT_WIDTH[kind]
-        if obs.length is not None and obs.width is not None:
-            ol, ow = obs.length[scene, row], obs.width[scene, row]
-            length, width = np.where(np.isfinite(ol), ol, length), np.where(np.isfinite(ow), ow, width)
         starts = np.searchsorted(scene, np.arange(S + 1)).astype(np.int64)
         a, p, f = self.params.for_agents(kind), self.params, self.params.flags
         fut = np.empty((scene.size, steps, 2))
-        _rollout_scenes(starts, np.ascontiguousarray(pos, dtype=np.float64), np.ascontiguousarray(vel, dtype=np.float64),
-                        np.ascontiguousarray(heading, dtype=np.float64), np.ascontiguousarray(length, dtype=np.float64),
-                        np.ascontiguousarray(width, dtype=np.float64), kind,
+        _rollout_scenes(starts, pos, vel, heading, length, width, kind,
                         np.array([p.vehicle_front_ext, p.vehicle_rear_ext, p.vehicle_side_ext, p.pedestrian_size]),
                         a.radius, a.max_speed, a.neighbor_dist, np.ascontiguousarray(a.max_neighbors, dtype=np.int64),
                         a.time_horizon, a.r_front, a.r_rear, a.res_dec_rate, a.tracking_angle,
@@ -97,6 +84,58 @@ class GammaPredictor:
                         f.attention, f.attention_to_box, f.hard_cone, fut)
         out[scene, row, 0] = fut
         return Prediction(out, np.ones((S, N, 1)))
+
+
+@njit(cache=True)
+def _prepare(xy, valid, mask, velocity, heading, object_type, length, width, kind_of, default_length, default_width,
+             frame_dt):
+    """Every observed row of every scene, scene-major: (scene, row) [n] int64 and its last observed
+    state: position [n, 2], velocity [n, 2] (the data's, else from the last two observed positions,
+    else 0), heading [n] (the data's, else the velocity's), GAMMA kind [n], length, width [n] (the
+    data's, else the kind's default)."""
+    S, N, T = valid.shape
+    n = 0
+    for s in range(S):
+        for r in range(N):
+            if mask[s, r]:
+                for t in range(T):
+                    if valid[s, r, t]:
+                        n += 1
+                        break
+    scene, row, kind = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64)
+    pos, vel = np.empty((n, 2)), np.empty((n, 2))
+    head, ln, wd = np.empty(n), np.empty(n), np.empty(n)
+    i = 0
+    for s in range(S):
+        for r in range(N):
+            if not mask[s, r]:
+                continue
+            last = -1
+            for t in range(T - 1, -1, -1):
+                if valid[s, r, t]:
+                    last = t
+                    break
+            if last < 0:
+                continue
+            scene[i], row[i] = s, r
+            pos[i, 0], pos[i, 1] = xy[s, r, last, 0], xy[s, r, last, 1]
+            vx, vy = velocity[s, r, last, 0], velocity[s, r, last, 1]
+            if not (np.isfinite(vx) and np.isfinite(vy)):
+                prev = max(last - 1, 0)
+                if prev < last and valid[s, r, prev]:
+                    vx = (pos[i, 0] - xy[s, r, prev, 0]) / frame_dt
+                    vy = (pos[i, 1] - xy[s, r, prev, 1]) / frame_dt
+                else:
+                    vx, vy = 0.0, 0.0
+            vel[i, 0], vel[i, 1] = vx, vy
+            h = heading[s, r, last]
+            head[i] = h if np.isfinite(h) else np.arctan2(vy, vx)
+            k = kind_of[object_type[s, r]]
+            kind[i] = k
+            ln[i] = length[s, r] if np.isfinite(length[s, r]) else default_length[k]
+            wd[i] = width[s, r] if np.isfinite(width[s, r]) else default_width[k]
+            i += 1
+    return scene, row, pos, vel, head, kind, ln, wd
 
 
 @njit(cache=True)
