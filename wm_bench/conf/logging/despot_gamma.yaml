@@ -8,11 +8,16 @@ ego_planner:
   planner:
     name: despot
     num_scenarios: 5
-    search_depth: 12
+    # The trees the release's single-thread GAMMA DESPOT actually built (gamma_1threads, protocol 7.3:
+    # depth 6.09, 20.4 trials, 43 expanded / 111 total nodes per tree), not a larger cap.
+    search_depth: 6
+    max_trials: 20
     node_cap: 400
   model:
     name: gamma
-    substeps: 3
+    # One GAMMA step per search step, as the release's DESPOT world model (InitGamma: setTimeStep(1 /
+    # CONTROL_FREQ), one doStep per step); model=gamma elsewhere keeps 3 substeps per frame.
+    substeps: 1
   budget:
     kind: time           # the release's time per move at 30 Hz: 0.3 s per planning step ...
     tick_rate: 30
