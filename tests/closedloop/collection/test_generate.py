@@ -188,3 +188,23 @@ def test_cli_end_to_end(tmp_path: Path) -> None:
     assert f"store: {tmp_path / 'tiny'}" in out.stdout
     store = ScenarioStore(tmp_path / "tiny")
     assert len(store) > 0 and store.verify() == []
+
+
+def test_alignment_presets_and_their_egos() -> None:
+    # data=alignment logs with the release's DESPOT ego (GAMMA as its model, the release's tree sizes);
+    # data=alignment_gamma is the same dataset with the GAMMA ego; the 10 Hz variant keeps the GAMMA ego.
+    def data(*overrides: str) -> GenerateConfig:
+        with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):
+            cfg = compose("generate", overrides=list(overrides))
+        return GenerateConfig.from_dict(OmegaConf.to_container(cfg.data, resolve=True))
+
+    despot = data("data=alignment")
+    assert despot.collect.ego_policy == "despot_gamma" and despot.name == "alignment"
+    planner = despot.collect.ego_planner["planner"]
+    assert (planner["name"], planner["search_depth"], planner["max_trials"]) == ("despot", 6, 20)
+    assert despot.collect.ego_planner["model"] == {"name": "gamma", "substeps": 1}
+    for gamma in (data("data=alignment_gamma"), data("data=alignment_10hz"), data("data=alignment", "logging=gamma")):
+        assert gamma.collect.ego_policy == "gamma" and gamma.collect.ego_planner is None
+        assert gamma.maps == despot.maps
+    assert data("data=alignment_gamma").name == "alignment_gamma"
+    assert data("data=demo").collect.ego_policy == "gamma"  # the demo store keeps the cheap ego
