@@ -208,3 +208,22 @@ def test_alignment_presets_and_their_egos() -> None:
         assert gamma.maps == despot.maps
     assert data("data=alignment_gamma").name == "alignment_gamma"
     assert data("data=demo").collect.ego_policy == "gamma"  # the demo store keeps the cheap ego
+
+
+def test_a_despot_ego_store_has_the_same_bytes_in_process_local_and_ray(tmp_path: Path,
+                                                                       ray_cluster) -> None:  # noqa: F811
+    # The planner-driven logging policy draws from (episode seed, frame) generators and charges a
+    # virtual clock: its store is a pure function of the config, like the GAMMA ego's. Two short
+    # episodes on the 4-way in two shards, the release's tree sizes of logging=despot_gamma.
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):
+        cfg = compose("generate", overrides=["data=tiny", "logging=despot_gamma", "data.num_episodes=2",
+                                             "data.episodes_per_shard=1", "data.episode_s=16.0",
+                                             "data.maps=[builtin_4way]"])
+    gen = GenerateConfig.from_dict(OmegaConf.to_container(cfg.data, resolve=True))
+    generate(gen, tmp_path / "inline", progress=False)
+    want = digest(tmp_path / "inline")
+    assert any(k.endswith("tracks.parquet") for k in want)
+    for kind in ("local", "ray"):
+        with make_executor(kind, 2) as ex:
+            generate(gen, tmp_path / kind, ex, progress=False)
+        assert digest(tmp_path / kind) == want, kind
