@@ -110,13 +110,20 @@ def predict_rows(predictor: Any, ctx: PlanContext, rows: np.ndarray) -> tuple[Pr
                                f"[1, {rows.size}, K, {ctx.fut_len}, 2]")
     if not (np.isfinite(pred.trajectories).all() and np.isfinite(pred.probabilities).all()):
         raise PredictorFailure("predictor_nan", f"non-finite prediction at step {ctx.step}")
-    if ctx.timeout_s is not None:
-        charged = seconds if ctx.timeout_cost is None else float(ctx.timeout_cost(int(rows.size)))
-        if charged > ctx.timeout_s:
-            how = "took" if ctx.timeout_cost is None else f"was charged (virtual clock, {rows.size} rows)"
-            raise PredictorFailure("predictor_timeout", f"predict {how} {charged:.3f} s > {ctx.timeout_s} s "
-                                   f"at step {ctx.step}")
+    check_timeout(ctx.timeout_s, ctx.timeout_cost, int(rows.size), seconds, ctx.step)
     return pred, seconds
+
+
+def check_timeout(timeout_s: float | None, timeout_cost: Any, rows: int, seconds: float, step: int) -> None:
+    """Fail a predictor call over the step's time limit: its wall `seconds`, or with `timeout_cost`
+    (the virtual clock) what the latency profile charges a call on `rows` agent rows, so that the
+    same calls fail on any machine. Every planner's predictor calls go through here."""
+    if timeout_s is None:
+        return
+    charged = seconds if timeout_cost is None else float(timeout_cost(rows))
+    if charged > timeout_s:
+        how = "took" if timeout_cost is None else f"was charged (virtual clock, {rows} rows)"
+        raise PredictorFailure("predictor_timeout", f"predict {how} {charged:.3f} s > {timeout_s} s at step {step}")
 
 
 def output_of(rows: np.ndarray, ctx: PlanContext, pred: Prediction, seconds: float, cmd_speed: float = math.nan,

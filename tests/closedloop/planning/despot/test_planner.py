@@ -137,3 +137,20 @@ def test_a_nan_predictor_fails_the_step(straight, warm_sim) -> None:
     with pytest.raises(PredictorFailure) as err:
         planner.plan(context(stopped_car_scene(straight), straight, planner, _budget(BudgetConfig(kind="calls"))))
     assert err.value.reason == "predictor_nan"
+
+
+def test_the_virtual_timeout_reaches_the_search_calls(straight, warm_sim) -> None:
+    # Inside DESPOT the predictor is called per node; on the virtual clock those calls fail by what
+    # the profile charges (here 1 s per row over a 0.5 s bound), not by the machine's seconds.
+    import dataclasses
+
+    from wm_bench.closedloop.planning.base import PredictorFailure
+
+    planner = DespotPlanner(cv(), kernel="off", node_cap=50)
+    ctx = context(stopped_car_scene(straight), straight, planner)
+    with pytest.raises(PredictorFailure, match="virtual clock") as err:
+        planner.plan(dataclasses.replace(ctx, timeout_s=0.5, timeout_cost=lambda rows: 1.0 * rows))
+    assert err.value.reason == "predictor_timeout"
+    planner = DespotPlanner(cv(), kernel="off", node_cap=50)  # charged nothing: a wall bound of 0 s would fail
+    out = planner.plan(dataclasses.replace(ctx, timeout_s=0.0, timeout_cost=lambda rows: 0.0))
+    assert out.stats["expanded"] > 0

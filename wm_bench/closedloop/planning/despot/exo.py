@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from wm_bench.closedloop.planning.base import PredictorFailure
+from wm_bench.closedloop.planning.base import PredictorFailure, check_timeout
 from wm_bench.models.protocol import Observation
 
 
@@ -33,11 +33,11 @@ class ExoPredictor:
 
     def __init__(self, predictor: Any, *, use_kernel: bool, sample: bool, object_type: np.ndarray,
                  length: np.ndarray, width: np.ndarray, graph: Any, frame_dt: float, fut_len: int,
-                 rng: np.random.Generator, timeout_s: float | None, step: int) -> None:
+                 rng: np.random.Generator, timeout_s: float | None, step: int, timeout_cost: Any = None) -> None:
         self.predictor, self.use_kernel, self.sample = predictor, use_kernel, sample
         self.object_type, self.length, self.width = object_type, length, width  # [N + 1]
         self.graph, self.frame_dt, self.fut_len, self.rng = graph, float(frame_dt), int(fut_len), rng
-        self.timeout_s, self.step = timeout_s, step
+        self.timeout_s, self.step, self.timeout_cost = timeout_s, step, timeout_cost
         self.seconds = 0.0
 
     def __call__(self, xy: np.ndarray, valid: np.ndarray, heading: np.ndarray, vel: np.ndarray, full: bool,
@@ -58,9 +58,7 @@ class ExoPredictor:
         self.seconds += seconds
         if not np.isfinite(fut).all():
             raise PredictorFailure("predictor_nan", f"non-finite prediction in the search at step {self.step}")
-        if self.timeout_s is not None and seconds > self.timeout_s:
-            raise PredictorFailure("predictor_timeout", f"predict took {seconds:.3f} s > {self.timeout_s} s "
-                                   f"at step {self.step}")
+        check_timeout(self.timeout_s, self.timeout_cost, B * R, seconds, self.step)  # B x R rows, as charged
         return fut
 
     def _protocol(self, xy: np.ndarray, valid: np.ndarray, heading: np.ndarray, vel: np.ndarray,

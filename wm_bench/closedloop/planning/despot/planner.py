@@ -124,7 +124,7 @@ class DespotPlanner:
         exo = ExoPredictor(self.predictor, use_kernel=self.use_kernel, sample=self.search_cfg.exo_mode == "sample",
                            object_type=wf.object_type[rows], length=wf.length[rows], width=wf.width[rows],
                            graph=ctx.graph, frame_dt=ctx.frame_dt, fut_len=ctx.fut_len, rng=ctx.rng,
-                           timeout_s=ctx.timeout_s, step=ctx.step)
+                           timeout_s=ctx.timeout_s, step=ctx.step, timeout_cost=ctx.timeout_cost)
         return Search(self.search_cfg, root, exo, ctx.rng, ctx.budget), rows
 
     def _log_prediction(self, search: Search, exo: ExoPredictor, steps: int) -> tuple[np.ndarray, int]:
