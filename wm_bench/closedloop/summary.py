@@ -118,24 +118,22 @@ def recorded_run_id(out: str | Path) -> str | None:
     return json.loads(path.read_text()).get("run_id") if path.is_file() else None
 
 
-def episodes_of_run(out: str | Path, run_id: str | None) -> dict[str, Path]:
-    """{episode id: folder} of the finished episodes under out/episodes that belong to the run
+def episodes_of_run(out: str | Path, run_id: str | None) -> dict[str, dict[str, Any]]:
+    """{episode id: meta.json} of the finished episodes under out/episodes that belong to the run
     `run_id` (None: every one, for folders written before runs had ids). An episode left there by a
     run with another config, store or checkpoint belongs to another run and is not read."""
-    folders = {p.name: p for p in list_episodes(Path(out) / "episodes")}
-    if run_id is None:
-        return folders
-    return {k: p for k, p in folders.items() if json.loads((p / "meta.json").read_text()).get("run_id") == run_id}
+    metas = {p.name: json.loads((p / "meta.json").read_text()) for p in list_episodes(Path(out) / "episodes")}
+    return metas if run_id is None else {k: m for k, m in metas.items() if m.get("run_id") == run_id}
 
 
 def read_results(out: str | Path, ids: list[str] | None = None) -> list[dict[str, Any]]:
     """Result rows (meta + metrics) of the run's finished episodes among `ids`, in `ids` order
     (None: all of the run's, by id); only episodes of the run recorded in out/run.json."""
-    folders = episodes_of_run(out, recorded_run_id(out))
+    metas = episodes_of_run(out, recorded_run_id(out))
     rows = []
-    for sid in sorted(folders) if ids is None else ids:
-        if sid in folders:
-            meta = json.loads((folders[sid] / "meta.json").read_text())
+    for sid in sorted(metas) if ids is None else ids:
+        if sid in metas:
+            meta = metas[sid]
             init = str(meta.get("init", ""))
             rows.append({"episode_id": sid, **{k: meta.get(k) for k in RESULT_KEYS},
                          "init": "tracks" if init.startswith("tracks") else init,

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections import Counter
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -29,9 +30,6 @@ from wm_bench.metrics.summary import bootstrap_ci
 
 COLUMNS = ("p_drive", "near_miss_rate", "collision_rate", "avg_speed", "mean_jerk", "ade", "fde", "ade_predlen30",
            "ade_obs20_closest_predlen30", "fde_obs20_closest_predlen30", "temporal_consistency_30")
-
-
-COLLISION_KEYS = ("collision", "collision_rate")  # counted as 1 for a failed episode (whichever the runs have)
 
 
 def load_run(folder: Path) -> tuple[str, dict[str, dict[str, Any]]]:
@@ -46,14 +44,13 @@ def load_run(folder: Path) -> tuple[str, dict[str, dict[str, Any]]]:
 
 def _failure_counts(rows: dict[str, dict[str, Any]], ids: list[str]) -> dict[str, Any]:
     failed = [e for e in ids if rows[e].get("failed")]
-    reasons: dict[str, int] = {}
-    for e in failed:
-        reasons[str(rows[e].get("end_reason"))] = reasons.get(str(rows[e].get("end_reason")), 0) + 1
     return {"episodes": len(ids), "failed": len(failed), "failure_rate": len(failed) / len(ids) if ids else np.nan,
-            "reasons": reasons}
+            "reasons": dict(Counter(str(rows[e].get("end_reason")) for e in failed))}
 
 
 def compare(folders: Sequence[Path], seed: int = 0) -> dict[str, Any]:
+    from wm_bench.closedloop.summary import FAILED_SCORES  # the failure rule, one statement of it
+
     runs = {}
     for f in folders:
         label, rows = load_run(Path(f))
@@ -78,8 +75,8 @@ def compare(folders: Sequence[Path], seed: int = 0) -> dict[str, Any]:
         col = {"p_drive": p_drive(values[lab], bounds)}
         for m in COLUMNS[1:]:
             v = np.array([rows[e].get(m, np.nan) if not rows[e].get("failed") else np.nan for e in common], np.float64)
-            if m in COLLISION_KEYS:
-                v[failed[lab]] = 1.0  # a failed drive counts as a collision
+            if m in FAILED_SCORES:
+                v[failed[lab]] = FAILED_SCORES[m]  # the failure rule: a failed drive counts as a collision
             col[m] = v
         table[lab] = {m: {**dict(zip(("mean", "ci_lo", "ci_hi"), bootstrap_ci(v[~np.isnan(v)], seed=seed))),
                           "n": int((~np.isnan(v)).sum())} for m, v in col.items()}
