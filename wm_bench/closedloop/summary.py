@@ -82,18 +82,11 @@ FAILED_SCORES = {"p_drive_fixed": 0.0, "collision_rate": 1.0}
 
 
 def with_failures(rows: list[dict[str, Any]], seed: int = 0) -> dict[str, dict[str, float]]:
-    """{metric: mean, ci_lo, ci_hi, n} over every episode of `rows`, a failed one scored by `FAILED_SCORES`."""
-    from wm_bench.metrics.summary import bootstrap_ci
-
-    out = {}
-    for key, worst in FAILED_SCORES.items():
-        if not any(key in r for r in rows if not r.get("failed")):
-            continue
-        v = [worst if r.get("failed") else r.get(key) for r in rows]
-        v = [float("nan") if x is None else float(x) for x in v]
-        mean, lo, hi = bootstrap_ci(v, seed=seed)
-        out[key] = {"mean": mean, "ci_lo": lo, "ci_hi": hi, "n": sum(x == x for x in v)}
-    return out
+    """`summarize` of the `FAILED_SCORES` metrics over every episode of `rows`, a failed one scored
+    by the rule (metrics no finished episode has are left out)."""
+    keys = [k for k in FAILED_SCORES if any(k in r for r in rows if not r.get("failed"))]
+    scored = [{k: FAILED_SCORES[k] if r.get("failed") else r.get(k) for k in keys} for r in rows]
+    return summarize(scored, keys, seed=seed)
 
 
 def _budget_line(cfg: dict[str, Any]) -> str:
