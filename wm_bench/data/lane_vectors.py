@@ -14,17 +14,34 @@ Pieces are ordered by their nearest vector (ties keep map order) and truncated t
 writes agent-frame features with two numba kernels (the loader's hot path: no [R, M] temporaries,
 one pass). Both evaluate the same float expressions in the same order, so they agree to the bit.
 M = pieces of a map, P = vectors per piece, R = query points.
+
+Flat vectors (HiVT-style, `LaneVectors`): the same resampled segments, one row each (V of them),
+with the per-lane attributes of Argoverse's map API that HiVT and LaneGCN embed. Turn direction is
+derived from geometry (`lane_turn_angles`); traffic control has no source in `LaneGraph` and is a
+constant False. `scene_lane_vectors` selects the vectors near a scene's agents and their
+(agent, vector) edges; `collate_scene_lanes` batches scenes. The lane-node graph that LaneGCN
+convolves over is built from these vectors in `wm_bench.data.lane_nodes`. Vectors are cached per
+`LaneGraph` object (weakly, like the indices of `maps.queries`): a store or a planner hands out one
+object per map, so each map is resampled once per process. U = selected vectors, E = edges,
+A = agents of a scene, S = scenes of a batch.
 """
 
 from __future__ import annotations
 
+import weakref
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from enum import IntEnum
+from typing import TYPE_CHECKING
 
 import numpy as np
 import wm_bench.jitcache  # noqa: F401  (before any @njit: caches keyed on all numba sources)
 from numba import njit
 
 from wm_bench.data.maps.lane_graph import LaneGraph
+
+if TYPE_CHECKING:
+    import torch
 
 LANE_SPACING = 2.0
 LANE_POINTS = 10
@@ -243,3 +260,302 @@ def lane_features_into(pieces: LanePieces, poses: np.ndarray, radius: float, max
     _fill_kernel(pieces.start, pieces.delta, pieces.mask, pieces.kind, pieces.is_intersection, poses, np.cos(poses[:, 2]), np.sin(poses[:, 2]),
                  sel, counts, float(radius), out, out_mask)
     return out, out_mask, counts
+
+
+# --- Flat lane vectors with Argoverse-style attributes (HiVT, LaneGCN) ------------------------------
+
+
+class TurnDirection(IntEnum):
+    """Argoverse's `turn_direction` of a lane, here derived from geometry; values in HiVT's order."""
+
+    NONE = 0
+    LEFT = 1
+    RIGHT = 2
+
+
+# A lane turns when driving through it changes the heading by more than this. On the SUMMIT nets,
+# 30 deg recovers every SUMO left/right connection label of beijing (22 of 22; chandni_chowk 10 of
+# 11) while calling 88 of its 96 straight ones straight; 45 deg loses turns whose curve SUMO draws
+# partly outside the junction, 20 deg calls gently curved straight-ahead lanes turns.
+TURN_THRESHOLD_DEG = 30.0
+# HiVT's `local_radius`: agent-lane edges are the vectors that start within 50 m of an agent.
+HIVT_RADIUS = 50.0
+
+_VECTORS: weakref.WeakKeyDictionary[LaneGraph, dict[tuple, LaneVectors]] = weakref.WeakKeyDictionary()
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    """Angles [...] wrapped to [-pi, pi)."""
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def _circular_mean(n: int, group: np.ndarray, angle: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """[n] circular mean of `angle` [K] per `group` [K] (NaN angles ignored); `fallback` [n] where none."""
+    ok = np.isfinite(angle)
+    c = np.bincount(group[ok], np.cos(angle[ok]), minlength=n)
+    s = np.bincount(group[ok], np.sin(angle[ok]), minlength=n)
+    cnt = np.bincount(group[ok], minlength=n)
+    return np.where(cnt > 0, np.arctan2(s, c), fallback)
+
+
+def lane_turn_angles(graph: LaneGraph) -> np.ndarray:
+    """[L] float64 signed heading change (rad; > 0 counter-clockwise, i.e. a left turn) of driving
+    through each lane, NaN for a lane of zero length.
+
+    The change is the lane's own corners plus the kinks where it joins its predecessors (from their
+    exit heading) and its successors (to their entry heading; circular means when there are several):
+    a SUMO junction lane often starts or ends with such a kink, and the turn a driver makes includes
+    it. Corners are wrapped one at a time, so a U-turn sums to about +-pi instead of folding over.
+    Measured on the original centerline, not the resampled one (chords would cut the corners).
+    Handedness plays no part: left is counter-clockwise on either network.
+    """
+    L = graph.num_lanes
+    if L == 0:
+        return np.zeros(0)
+    off = graph.centerline_offsets
+    d = np.diff(graph.centerline, axis=0)  # entry j joins points j and j+1
+    lane = np.repeat(np.arange(L), np.diff(off))[:-1]
+    keep = np.hypot(d[:, 0], d[:, 1]) > 0  # repeated points have no heading
+    keep[off[1:-1] - 1] = False  # the step from one lane's last point to the next lane's first
+    j = np.flatnonzero(keep)
+    lane, h = lane[j], np.arctan2(d[j, 1], d[j, 0])
+    same = lane[1:] == lane[:-1]
+    corners = np.bincount(lane[1:][same], _wrap(h[1:] - h[:-1])[same], minlength=L)
+    count = np.bincount(lane, minlength=L)
+    first = np.minimum(np.searchsorted(lane, np.arange(L)), max(len(h) - 1, 0))
+    last = np.minimum(first + count - 1, max(len(h) - 1, 0))
+    h_first = np.where(count > 0, h[first] if len(h) else np.nan, np.nan)
+    h_last = np.where(count > 0, h[last] if len(h) else np.nan, np.nan)
+    pred_of = np.repeat(np.arange(L), np.diff(graph.predecessor_offsets))
+    succ_of = np.repeat(np.arange(L), np.diff(graph.successor_offsets))
+    h_in = _circular_mean(L, pred_of, h_last[graph.predecessors], h_first)
+    h_out = _circular_mean(L, succ_of, h_first[graph.successors], h_last)
+    return _wrap(h_first - h_in) + corners + _wrap(h_out - h_last)
+
+
+def turn_directions(graph: LaneGraph, threshold_deg: float = TURN_THRESHOLD_DEG,
+                    intersection_only: bool = True) -> np.ndarray:
+    """[L] int8 `TurnDirection` of every lane: LEFT when `lane_turn_angles` > threshold, RIGHT when
+    < -threshold, else NONE (and NONE for zero-length lanes).
+
+    With `intersection_only` (the default) lanes outside junctions are NONE, as in Argoverse, whose
+    map labels turns on intersection lanes only; a curved road is not a turn.
+    """
+    a = lane_turn_angles(graph)
+    th = np.radians(threshold_deg)
+    t = np.where(a > th, TurnDirection.LEFT, np.where(a < -th, TurnDirection.RIGHT, TurnDirection.NONE))
+    if intersection_only:
+        t[~np.asarray(graph.is_intersection, bool)] = TurnDirection.NONE
+    return t.astype(np.int8)
+
+
+@dataclass(frozen=True, eq=False)
+class LaneVectors:
+    """Every resampled centerline segment of a map's lanes, one row each, lane by lane in driving order.
+
+    The segments are those of `build_lane_pieces` with the same spacing (`resample_polyline`), so a
+    lane's vectors chain exactly: ``start[k] + delta[k] == start[k + 1]`` within a lane.
+
+    Attributes:
+        start: [V, 2] float64 map-frame start point (HiVT's lane position).
+        delta: [V, 2] float64 displacement to the next resampled point: the travel direction, on
+            left- and right-hand networks alike (centerlines run in driving direction).
+        lane: [V] int32 lane index in the `LaneGraph`.
+        lane_offsets: [L+1] int64 CSR over the graph's lanes: vectors of lane i are
+            ``lane_offsets[i]:lane_offsets[i+1]`` (empty for lanes of a kind left out).
+        kind: [V] int8 `LaneKind` of the lane.
+        is_intersection: [V] bool, the lane lies inside a junction.
+        turn: [V] int8 `TurnDirection` of the lane (`turn_directions`).
+        traffic_control: [V] bool, always False. Argoverse's `has_traffic_control` has no source in
+            `LaneGraph` (the SUMO reader does not keep signal or stop information), so it stands as
+            a constant: a model that embeds it learns nothing from it, and nothing is invented.
+        lefthand: the network drives on the left (`LaneGraph.lefthand`), for models that care;
+            none of the features above depends on it.
+        spacing: the resampling spacing (m); a lane of length s has max(1, ceil(s / spacing)) vectors,
+            a zero-length lane one zero vector.
+    """
+
+    start: np.ndarray
+    delta: np.ndarray
+    lane: np.ndarray
+    lane_offsets: np.ndarray
+    kind: np.ndarray
+    is_intersection: np.ndarray
+    turn: np.ndarray
+    traffic_control: np.ndarray
+    lefthand: bool
+    spacing: float
+
+    @property
+    def num_vectors(self) -> int:
+        return int(self.lane.shape[0])
+
+    @property
+    def midpoint(self) -> np.ndarray:
+        """[V, 2] float64 segment midpoints (LaneGCN's node centres)."""
+        return self.start + 0.5 * self.delta
+
+
+def _kinds_key(kinds: Iterable[int] | None) -> tuple[int, ...] | None:
+    return None if kinds is None else tuple(sorted({int(k) for k in kinds}))
+
+
+def build_lane_vectors(graph: LaneGraph, spacing: float = LANE_SPACING, kinds: Iterable[int] | None = None,
+                       turn_threshold_deg: float = TURN_THRESHOLD_DEG,
+                       turn_intersection_only: bool = True) -> LaneVectors:
+    """The `LaneVectors` of the lanes of `graph` whose kind is in `kinds` (None = every lane).
+
+    Once per map (`lane_vectors` caches it); the loop over lanes is not a hot path.
+    """
+    key = _kinds_key(kinds)
+    L = graph.num_lanes
+    keep = np.ones(L, bool) if key is None else np.isin(graph.kind, key)
+    counts = np.zeros(L, np.int64)
+    parts = []
+    for i in np.flatnonzero(keep):
+        q = resample_polyline(graph.lane_points(i), spacing)
+        parts.append(q)
+        counts[i] = q.shape[0] - 1
+    offsets = np.zeros(L + 1, np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    start = np.concatenate([q[:-1] for q in parts]) if parts else np.zeros((0, 2))
+    # Same expression as lane_pieces_of, so these are the pieces' vectors to the bit.
+    delta = np.concatenate([q[1:] - q[:-1] for q in parts]) if parts else np.zeros((0, 2))
+    lane = np.repeat(np.arange(L, dtype=np.int32), counts)
+    turn = turn_directions(graph, turn_threshold_deg, turn_intersection_only)
+    return LaneVectors(start=start, delta=delta, lane=lane, lane_offsets=offsets,
+                       kind=np.asarray(graph.kind, np.int8)[lane],
+                       is_intersection=np.asarray(graph.is_intersection, bool)[lane], turn=turn[lane],
+                       traffic_control=np.zeros(lane.shape[0], bool), lefthand=bool(graph.lefthand),
+                       spacing=float(spacing))
+
+
+def lane_vectors(graph: LaneGraph, spacing: float = LANE_SPACING, kinds: Iterable[int] | None = None,
+                 turn_threshold_deg: float = TURN_THRESHOLD_DEG, turn_intersection_only: bool = True) -> LaneVectors:
+    """`build_lane_vectors`, built on first use and cached per graph object and parameters (the cache
+    entry dies with the graph; a DataLoader worker builds its own)."""
+    key = (float(spacing), _kinds_key(kinds), float(turn_threshold_deg), bool(turn_intersection_only))
+    per_graph = _VECTORS.setdefault(graph, {})
+    hit = per_graph.get(key)
+    if hit is None:
+        hit = per_graph[key] = build_lane_vectors(graph, *key)
+    return hit
+
+
+@dataclass(frozen=True, eq=False)
+class SceneLanes:
+    """The lane vectors near the agents of one scene, and the agent-lane edges (HiVT's lane input).
+
+    Map frame, float64: a model subtracts its own origin before casting (SUMMIT coordinates reach
+    thousands of metres). Vector rows are a subset of a `LaneVectors`, in map order.
+
+    Attributes:
+        vector: [U] int64 row of each selected vector in the `LaneVectors`.
+        position: [U, 2] float64 start points.
+        delta: [U, 2] float64 displacements.
+        lane: [U] int32 lane index; kind: [U] int8; is_intersection: [U] bool; turn: [U] int8;
+            traffic_control: [U] bool (always False, see `LaneVectors`).
+        edge_index: [2, E] int64, column e = (agent index, row of the vector in U): the vector starts
+            within the radius of the agent. Sorted by agent, then vector. HiVT's PyG edge index for
+            lane -> actor messages is ``edge_index[::-1]``.
+        num_agents: A, the number of agent rows queried (rows with a NaN position have no edges).
+    """
+
+    vector: np.ndarray
+    position: np.ndarray
+    delta: np.ndarray
+    lane: np.ndarray
+    kind: np.ndarray
+    is_intersection: np.ndarray
+    turn: np.ndarray
+    traffic_control: np.ndarray
+    edge_index: np.ndarray
+    num_agents: int
+
+    @property
+    def num_vectors(self) -> int:
+        return int(self.vector.shape[0])
+
+
+def scene_lane_vectors(vectors: LaneVectors, agents: np.ndarray, radius: float = HIVT_RADIUS) -> SceneLanes:
+    """The vectors whose start lies within `radius` of at least one of `agents` [A, 2] (strictly,
+    ``|start - agent| < radius``, HiVT's test), with every such (agent, vector) pair as an edge.
+
+    An agent alone is a scene with A = 1. Vectorised: a bounding-box cut of the map's vectors, then
+    one dense [A, candidates] distance test.
+    """
+    q = np.asarray(agents, np.float64).reshape(-1, 2)
+    A = q.shape[0]
+    fin = np.isfinite(q).all(axis=1)
+    st = vectors.start
+    if fin.any() and st.shape[0]:
+        lo, hi = q[fin].min(axis=0) - radius, q[fin].max(axis=0) + radius
+        box = np.flatnonzero((st[:, 0] >= lo[0]) & (st[:, 0] <= hi[0]) & (st[:, 1] >= lo[1]) & (st[:, 1] <= hi[1]))
+    else:
+        box = np.zeros(0, np.int64)
+    dx = q[:, None, 0] - st[None, box, 0]
+    dy = q[:, None, 1] - st[None, box, 1]
+    near = dx * dx + dy * dy < radius * radius  # [A, B]; NaN rows compare False
+    used = near.any(axis=0)
+    local = np.cumsum(used) - 1
+    agent, col = np.nonzero(near)  # row-major: sorted by agent, then vector
+    sel = box[used].astype(np.int64)
+    return SceneLanes(vector=sel, position=st[sel], delta=vectors.delta[sel], lane=vectors.lane[sel],
+                      kind=vectors.kind[sel], is_intersection=vectors.is_intersection[sel],
+                      turn=vectors.turn[sel], traffic_control=vectors.traffic_control[sel],
+                      edge_index=np.stack([agent, local[col]]).astype(np.int64).reshape(2, -1), num_agents=A)
+
+
+@dataclass(frozen=True, eq=False)
+class SceneLanesBatch:
+    """Several scenes' `SceneLanes` concatenated (torch; U, E and A summed over the S scenes).
+
+    Attributes:
+        position, delta: [U, 2] float64 (map frame, see `SceneLanes`).
+        kind, is_intersection, turn, traffic_control: [U] int64, ready for `nn.Embedding`.
+        vector, lane: [U] int64 rows in each scene's map `LaneVectors` / lane indices.
+        edge_index: [2, E] int64 (agent, vector): agents numbered across the batch in scene order
+            (scene s's agents start at ``num_agents[:s].sum()``), vectors likewise.
+        batch: [U] int64 scene of each vector.
+        num_vectors, num_agents: [S] int64.
+    """
+
+    position: torch.Tensor
+    delta: torch.Tensor
+    kind: torch.Tensor
+    is_intersection: torch.Tensor
+    turn: torch.Tensor
+    traffic_control: torch.Tensor
+    vector: torch.Tensor
+    lane: torch.Tensor
+    edge_index: torch.Tensor
+    batch: torch.Tensor
+    num_vectors: torch.Tensor
+    num_agents: torch.Tensor
+
+    def to(self, device: torch.device | str, non_blocking: bool = False) -> SceneLanesBatch:
+        return SceneLanesBatch(**{k: v.to(device, non_blocking=non_blocking) for k, v in vars(self).items()})
+
+
+def collate_scene_lanes(scenes: Sequence[SceneLanes]) -> SceneLanesBatch:
+    """Concatenate scenes, offsetting each scene's edge agents and vectors by the counts before it."""
+    import torch  # here, not at the top: the simulator imports this module and must never load torch
+
+    if not scenes:
+        raise ValueError("collate_scene_lanes needs at least one scene")
+    nv = np.array([s.num_vectors for s in scenes], np.int64)
+    na = np.array([s.num_agents for s in scenes], np.int64)
+    shift = np.stack([np.cumsum(na) - na, np.cumsum(nv) - nv])  # [2, S]
+    edges = [s.edge_index + shift[:, i:i + 1] for i, s in enumerate(scenes)]
+
+    def cat(name: str, dtype: type) -> torch.Tensor:
+        return torch.from_numpy(np.concatenate([getattr(s, name) for s in scenes]).astype(dtype, copy=False))
+
+    return SceneLanesBatch(
+        position=torch.from_numpy(np.concatenate([s.position for s in scenes]).reshape(-1, 2)),
+        delta=torch.from_numpy(np.concatenate([s.delta for s in scenes]).reshape(-1, 2)),
+        kind=cat("kind", np.int64), is_intersection=cat("is_intersection", np.int64), turn=cat("turn", np.int64),
+        traffic_control=cat("traffic_control", np.int64), vector=cat("vector", np.int64), lane=cat("lane", np.int64),
+        edge_index=torch.from_numpy(np.concatenate(edges, axis=1)),
+        batch=torch.from_numpy(np.repeat(np.arange(len(scenes), dtype=np.int64), nv)),
+        num_vectors=torch.from_numpy(nv), num_agents=torch.from_numpy(na))
