@@ -78,3 +78,34 @@ def test_scenes_batched_in_one_call_equal_each_scene_alone() -> None:
             one = Observation(**{k: (v[s:s + 1] if isinstance(v, np.ndarray) else v) for k, v in vars(obs).items()})
             np.testing.assert_array_equal(batch[s:s + 1], gamma.predict_steps(one, steps).trajectories)
         assert (batch[:, 0] == 0).all()  # the agent never observed stays at the origin
+
+
+def test_repeated_scenes_are_simulated_once_with_the_same_numbers() -> None:
+    # A DESPOT node's K scenarios are mostly the same scene: simulated once and copied, which must be
+    # exactly what simulating each gives (and a scene that differs in one agent is simulated anew).
+    rng = np.random.default_rng(5)
+    gamma = GammaPredictor(0.3, substeps=1)
+    obs = _random_scenes(rng, 1, 12)
+    stack = {k: (np.repeat(v, 4, axis=0) if isinstance(v, np.ndarray) else v) for k, v in vars(obs).items()}
+    stack["xy"] = stack["xy"].copy()
+    stack["xy"][2, 3, -1] += 0.5  # scene 2 differs in one agent's last position
+    many = gamma.predict_steps(Observation(**stack), 8).trajectories
+    alone = gamma.predict_steps(obs, 8).trajectories[0]
+    for s in (0, 1, 3):
+        np.testing.assert_array_equal(many[s], alone)
+    moved = Observation(**{k: (v[2:3] if isinstance(v, np.ndarray) else v) for k, v in stack.items()})
+    np.testing.assert_array_equal(many[2], gamma.predict_steps(moved, 8).trajectories[0])
+    assert not np.array_equal(many[2], alone)
+
+
+def test_predict_rows_is_predict_steps_of_scenes_sharing_their_agents() -> None:
+    rng = np.random.default_rng(7)
+    gamma = GammaPredictor(0.3, substeps=1)
+    obs = _random_scenes(rng, 5, 9)
+    obs = Observation(**{**vars(obs), "agent_mask": np.ones((5, 9), bool),
+                         "object_type": np.broadcast_to(obs.object_type[0], (5, 9)).copy(),
+                         "length": np.broadcast_to(obs.length[0], (5, 9)).copy(),
+                         "width": np.broadcast_to(obs.width[0], (5, 9)).copy()})
+    rows = gamma.predict_rows(obs.xy, obs.valid, obs.heading, obs.velocity, obs.object_type[0].astype(np.int64),
+                              obs.length[0], obs.width[0], 4)
+    np.testing.assert_array_equal(rows, gamma.predict_steps(obs, 4).trajectories[:, :, 0])

@@ -50,54 +50,86 @@ class GammaPredictor:
                  params_path: str | Path | None = None) -> None:
         self.frame_dt, self.obs_len, self.fut_len, self.substeps = float(frame_dt), obs_len, fut_len, int(substeps)
         self.params = load_gamma_params(params_path) if params_path else load_gamma_params()
+        # The per-kind parameters (index: AgentKind) that `GammaParams.for_agents` picks from, picked in numba.
+        a, p = self.params.for_agents(np.arange(len(AgentKind))), self.params
+        self._kind_tables = tuple(np.ascontiguousarray(x) for x in (
+            a.radius, a.max_speed, a.neighbor_dist, a.max_neighbors.astype(np.int64), a.time_horizon, a.r_front,
+            a.r_rear, a.res_dec_rate, a.tracking_angle, a.cone.astype(np.bool_)))
+        self._box = np.array([p.vehicle_front_ext, p.vehicle_rear_ext, p.vehicle_side_ext, p.pedestrian_size])
 
     def predict(self, obs: Observation) -> Prediction:
         return self.predict_steps(obs, obs.fut_len)
 
     def predict_steps(self, obs: Observation, steps: int) -> Prediction:
         """The first `steps` future frames only (a search that uses the first point asks for 1).
-
-        All S scenes are prepared (`_prepare`) and simulated (`_rollout_scenes`) by two numba calls: a DESPOT search asks for K scenes per expanded node, tens of thousands of times an
-        episode, so nothing here may cost Python time per scene or per agent. Agents never
-        observed stay at the origin."""
+        Agents never observed stay at the origin."""
         S, N = obs.shape[:2]
-        out = np.zeros((S, N, 1, steps, 2))
         nan = np.full((S, N), np.nan)
-        scene, row, pos, vel, heading, kind, length, width = _prepare(
-            np.ascontiguousarray(obs.xy, dtype=np.float64), np.ascontiguousarray(obs.valid, dtype=np.bool_),
-            np.ascontiguousarray(obs.agent_mask, dtype=np.bool_), np.ascontiguousarray(obs.velocity, dtype=np.float64),
-            np.ascontiguousarray(obs.heading, dtype=np.float64), np.ascontiguousarray(obs.object_type, dtype=np.int64),
-            np.ascontiguousarray(nan if obs.length is None or obs.width is None else obs.length, dtype=np.float64),
-            np.ascontiguousarray(nan if obs.length is None or obs.width is None else obs.width, dtype=np.float64),
-            _KIND, _DEFAULT_LENGTH, _DEFAULT_WIDTH, float(self.frame_dt))
-        if scene.size == 0:
-            return Prediction(out, np.ones((S, N, 1)))
-        starts = np.searchsorted(scene, np.arange(S + 1)).astype(np.int64)
-        a, p, f = self.params.for_agents(kind), self.params, self.params.flags
-        fut = np.empty((scene.size, steps, 2))
-        _rollout_scenes(starts, pos, vel, heading, length, width, kind,
-                        np.array([p.vehicle_front_ext, p.vehicle_rear_ext, p.vehicle_side_ext, p.pedestrian_size]),
-                        a.radius, a.max_speed, a.neighbor_dist, np.ascontiguousarray(a.max_neighbors, dtype=np.int64),
-                        a.time_horizon, a.r_front, a.r_rear, a.res_dec_rate, a.tracking_angle,
-                        np.ascontiguousarray(a.cone, dtype=np.bool_), float(p.max_sideward_speed),
-                        self.frame_dt / self.substeps, self.substeps, f.polygon, f.kinematics, f.responsibility,
-                        f.attention, f.attention_to_box, f.hard_cone, fut)
-        out[scene, row, 0] = fut
-        return Prediction(out, np.ones((S, N, 1)))
+        no_size = obs.length is None or obs.width is None
+        fut = self._simulate(obs.xy, obs.valid, obs.agent_mask, obs.velocity, obs.heading, obs.object_type,
+                             nan if no_size else obs.length, nan if no_size else obs.width, steps)
+        return Prediction(fut[:, :, None], np.ones((S, N, 1)))
+
+    def predict_rows(self, xy: np.ndarray, valid: np.ndarray, heading: np.ndarray, velocity: np.ndarray,
+                     object_type: np.ndarray, length: np.ndarray, width: np.ndarray, steps: int) -> np.ndarray:
+        """[B, R, steps, 2]: `predict_steps` of B scenes that share their R rows' agents (a DESPOT
+        search's histories of one step), without building an Observation: xy [B, R, T, 2], valid /
+        heading [B, R, T], velocity [B, R, T, 2]; object_type, length, width [R]."""
+        ones = np.ones((1, xy.shape[1]), np.bool_)
+        return self._simulate(xy, valid, ones, velocity, heading, object_type[None], length[None], width[None], steps)
+
+    def _simulate(self, xy, valid, mask, velocity, heading, object_type, length, width, steps: int) -> np.ndarray:
+        """[S, N, steps, 2] of scenes [S, N, T]; mask, object_type, length, width [S or 1, N].
+
+        One numba call for all scenes: a DESPOT search asks for K scenes per expanded node, tens of
+        thousands of times an episode, so nothing here may cost Python time per scene or per agent."""
+        p, f = self.params, self.params.flags
+        out = np.zeros((xy.shape[0], xy.shape[1], int(steps), 2))
+        c = np.ascontiguousarray
+        _simulate_scenes(c(xy, dtype=np.float64), c(valid, dtype=np.bool_), c(mask, dtype=np.bool_),
+                         c(velocity, dtype=np.float64), c(heading, dtype=np.float64), c(object_type, dtype=np.int64),
+                         c(length, dtype=np.float64), c(width, dtype=np.float64), _KIND, _DEFAULT_LENGTH,
+                         _DEFAULT_WIDTH, float(self.frame_dt), *self._kind_tables, self._box,
+                         float(p.max_sideward_speed), self.frame_dt / self.substeps, self.substeps, f.polygon,
+                         f.kinematics, f.responsibility, f.attention, f.attention_to_box, f.hard_cone, out)
+        return out
+
+
+@njit(cache=True)
+def _simulate_scenes(xy, valid, mask, velocity, heading, object_type, length, width, kind_of, default_length,
+                     default_width, frame_dt, k_radius, k_max_speed, k_ndist, k_maxn, k_tau, k_r_front, k_r_rear,
+                     k_rdec, k_track, k_cone, box, max_side, dt, substeps, polygon, kinematics, responsibility,
+                     attention, to_box, hard_cone, out) -> None:
+    """`_prepare`, then `_rollout_scenes` with each agent's kind parameters, into out [S, N, steps, 2]
+    (rows never observed untouched)."""
+    scene, row, pos, vel, head, kind, ln, wd = _prepare(xy, valid, mask, velocity, heading, object_type, length,
+                                                        width, kind_of, default_length, default_width, frame_dt)
+    n = scene.size
+    if n == 0:
+        return
+    starts = np.searchsorted(scene, np.arange(xy.shape[0] + 1)).astype(np.int64)
+    fut = np.empty((n, out.shape[2], 2))
+    _rollout_scenes(starts, row, pos, vel, head, ln, wd, kind, box, k_radius[kind], k_max_speed[kind], k_ndist[kind],
+                    k_maxn[kind], k_tau[kind], k_r_front[kind], k_r_rear[kind], k_rdec[kind], k_track[kind],
+                    k_cone[kind], max_side, dt, substeps, polygon, kinematics, responsibility, attention, to_box,
+                    hard_cone, fut)
+    for i in range(n):
+        out[scene[i], row[i]] = fut[i]
 
 
 @njit(cache=True)
 def _prepare(xy, valid, mask, velocity, heading, object_type, length, width, kind_of, default_length, default_width,
              frame_dt):
-    """Every observed row of every scene, scene-major: (scene, row) [n] int64 and its last observed
+    """Every observed row of every scene (mask, object_type, length, width [S or 1, N]), scene-major: (scene, row) [n] int64 and its last observed
     state: position [n, 2], velocity [n, 2] (the data's, else from the last two observed positions,
     else 0), heading [n] (the data's, else the velocity's), GAMMA kind [n], length, width [n] (the
     data's, else the kind's default)."""
     S, N, T = valid.shape
+    one = mask.shape[0] == 1  # mask, object_type, length, width shared by every scene ([1, N])
     n = 0
     for s in range(S):
         for r in range(N):
-            if mask[s, r]:
+            if mask[0 if one else s, r]:
                 for t in range(T):
                     if valid[s, r, t]:
                         n += 1
@@ -107,8 +139,9 @@ def _prepare(xy, valid, mask, velocity, heading, object_type, length, width, kin
     head, ln, wd = np.empty(n), np.empty(n), np.empty(n)
     i = 0
     for s in range(S):
+        o = 0 if one else s
         for r in range(N):
-            if not mask[s, r]:
+            if not mask[o, r]:
                 continue
             last = -1
             for t in range(T - 1, -1, -1):
@@ -130,27 +163,56 @@ def _prepare(xy, valid, mask, velocity, heading, object_type, length, width, kin
             vel[i, 0], vel[i, 1] = vx, vy
             h = heading[s, r, last]
             head[i] = h if np.isfinite(h) else np.arctan2(vy, vx)
-            k = kind_of[object_type[s, r]]
+            k = kind_of[object_type[o, r]]
             kind[i] = k
-            ln[i] = length[s, r] if np.isfinite(length[s, r]) else default_length[k]
-            wd[i] = width[s, r] if np.isfinite(width[s, r]) else default_width[k]
+            ln[i] = length[o, r] if np.isfinite(length[o, r]) else default_length[k]
+            wd[i] = width[o, r] if np.isfinite(width[o, r]) else default_width[k]
             i += 1
     return scene, row, pos, vel, head, kind, ln, wd
 
 
 @njit(cache=True)
-def _rollout_scenes(starts, pos, vel, heading, length, width, kind, box, radius, max_speed, ndist, maxn, tau, r_front,
-                    r_rear, rdec, track, cone, max_side, dt, substeps, polygon, kinematics, responsibility, attention,
-                    to_box, hard_cone, out) -> None:
-    """`_rollout` of each scene, rows starts[s]:starts[s + 1] of the flat per-agent arrays (in place)."""
-    for s in range(starts.size - 1):
+def _same_scene(a: int, b: int, n: int, row, pos, vel, heading, length, width, kind) -> bool:
+    """Scenes starting at flat rows a and b (n rows each) hold the same agents in the same states."""
+    for i in range(n):
+        x, y = a + i, b + i
+        if (row[x] != row[y] or kind[x] != kind[y] or pos[x, 0] != pos[y, 0] or pos[x, 1] != pos[y, 1]
+                or vel[x, 0] != vel[y, 0] or vel[x, 1] != vel[y, 1] or heading[x] != heading[y]
+                or length[x] != length[y] or width[x] != width[y]):
+            return False
+    return True
+
+
+@njit(cache=True)
+def _rollout_scenes(starts, row, pos, vel, heading, length, width, kind, box, radius, max_speed, ndist, maxn, tau,
+                    r_front, r_rear, rdec, track, cone, max_side, dt, substeps, polygon, kinematics, responsibility,
+                    attention, to_box, hard_cone, out) -> None:
+    """`_rollout` of each scene, rows starts[s]:starts[s + 1] of the flat per-agent arrays (in place).
+
+    GAMMA reads only each agent's last state, so scenes whose states are equal (a DESPOT node's K
+    scenarios mostly are: they differ only where the ego's noise fired) get the same future: each is
+    simulated once and copied, which gives the same numbers as simulating it again."""
+    S = starts.size - 1
+    same_as = np.full(S, -1, np.int64)
+    for s in range(S):  # before any rollout: `_rollout` moves the states in place
+        a, n = starts[s], starts[s + 1] - starts[s]
+        for u in range(s):
+            if same_as[u] < 0 and starts[u + 1] - starts[u] == n and _same_scene(starts[u], a, n, row, pos, vel,
+                                                                                heading, length, width, kind):
+                same_as[s] = u
+                break
+    for s in range(S):
         a, b = starts[s], starts[s + 1]
-        if a == b:
+        if a == b or same_as[s] >= 0:
             continue
         _rollout(pos[a:b], vel[a:b], heading[a:b], length[a:b], width[a:b], kind[a:b], box, radius[a:b],
                  max_speed[a:b], ndist[a:b], maxn[a:b], tau[a:b], r_front[a:b], r_rear[a:b], rdec[a:b], track[a:b],
                  cone[a:b], max_side, dt, substeps, polygon, kinematics, responsibility, attention, to_box, hard_cone,
                  out[a:b])
+    for s in range(S):
+        if same_as[s] >= 0:
+            a, u = starts[s], starts[same_as[s]]
+            out[a:starts[s + 1]] = out[u:u + starts[s + 1] - a]
 
 
 @njit(cache=True)

@@ -201,7 +201,8 @@ def test_alignment_presets_and_their_egos() -> None:
     despot = data("data=alignment")
     assert despot.collect.ego_policy == "despot_gamma" and despot.name == "alignment"
     planner = despot.collect.ego_planner["planner"]
-    assert (planner["name"], planner["search_depth"], planner["max_trials"]) == ("despot", 6, 20)
+    assert (planner["name"], planner["search_depth"], planner["max_trials"], planner["node_cap"],
+            planner["rollout_exo"]) == ("despot", 12, 20, 400, "hold_prediction")
     assert despot.collect.ego_planner["model"] == {"name": "gamma", "substeps": 1}
     for gamma in (data("data=alignment_gamma"), data("data=alignment_10hz"), data("data=alignment", "logging=gamma")):
         assert gamma.collect.ego_policy == "gamma" and gamma.collect.ego_planner is None

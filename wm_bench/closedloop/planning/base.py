@@ -52,6 +52,7 @@ class PlanContext:
     timeout_cost: Any = None  # rows -> charged seconds of a call (the virtual timeout); None: wall seconds
     budget: Any = None       # a started `budget.StepBudget` for this step (None: no budget)
     obs_len: int = 20        # history frames a predictor is given
+    want_prediction: bool = True  # False: only the command is used (a driver), a planner may skip its logged prediction
 
 
 @dataclass(frozen=True, eq=False)

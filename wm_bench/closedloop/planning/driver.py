@@ -53,8 +53,10 @@ class PlannerDriver:
         self.observe_radius, self.observe_max = float(observe_radius), int(observe_max)
 
     def plan(self, ctx: PlanContext, frame_index: int) -> PlanOutput:
-        """The planner's output for `ctx` at episode frame `frame_index` (its own rng and budget)."""
-        ctx = dataclasses.replace(ctx, rng=np.random.default_rng([self.seed, int(frame_index)]), budget=self.budget)
+        """The planner's command for `ctx` at episode frame `frame_index` (its own rng and budget; only
+        `cmd_speed` is used, so the planner is told it need not log a prediction)."""
+        ctx = dataclasses.replace(ctx, rng=np.random.default_rng([self.seed, int(frame_index)]), budget=self.budget,
+                                  want_prediction=False)
         self.budget.start()
         return self.planner.plan(ctx)
 

@@ -109,3 +109,62 @@ def test_tree_memory_is_fixed_by_the_cap() -> None:
     assert 2000 < per_node < 3500  # ~2.7 kB with 5 scenarios and 20 agents (the conf's comment)
     with pytest.raises(ValueError):
         Tree(10, 5, 20)  # no room for one expansion
+
+
+def test_steering_looks_ahead_from_where_the_ego_is_on_the_root_path() -> None:
+    # The search keeps the root's path while its ego moves down it: 20 m along a straight path, the
+    # ego still steers straight (the look-ahead is taken from the nearest point, not the path's start).
+    p = params()
+    assert M.nearest_ahead(20.2, 0.3, PATH, 60) == 20
+    assert M.nearest_ahead(-3.0, 0.0, PATH, 60) == 0
+    assert M.nearest_ahead(80.0, 0.0, PATH, 60) == 59
+    x, y, h, v = M.ego_step(20.0, 0.0, 0.0, 5.0, M.A_KEEP, 0.5, PATH, 60, p)
+    assert (y, h) == pytest.approx((0.0, 0.0), abs=1e-12) and x == pytest.approx(21.5)
+    bent = np.stack([np.arange(0.0, 60.0), np.where(np.arange(60.0) > 30, np.arange(60.0) - 30, 0.0)], -1)
+    assert M.ego_step(28.0, 0.0, 0.0, 5.0, M.A_KEEP, 0.5, bent, 60, p)[2] > 0.0  # turns into the left bend ahead
+
+
+def test_a_rollout_along_known_positions_is_the_step_batch_loop() -> None:
+    p = params()
+    rng = np.random.default_rng(0)
+    N, L = 3, 6
+    exo0 = np.array([[30.0, 0.0], [12.0, 6.0], [40.0, -5.0]])
+    traj = exo0[None, :, None, :] + np.cumsum(rng.normal(0.0, 0.4, (1, N, L, 2)), axis=2)
+    u = np.array([0.5, 0.01, 0.7, 0.9, 0.02, 0.6])  # the noise fires at steps 1 and 4
+    hx, hy, ped = np.full(N, 2.5), np.full(N, 1.2), np.zeros(N, bool)
+    value, taken = M.rollout_one(10.0, 0.0, 0.0, 5.0, exo0, np.zeros(N), traj, 0, 0, L, u, hx, hy, ped, PATH, 60, p)
+    ego, exo, exo_h, want = np.array([[10.0, 0.0, 0.0, 5.0]]), exo0[None].copy(), np.zeros((1, N)), 0.0
+    for j in range(L):
+        nxt = np.ascontiguousarray(traj[:, :, j])
+        nh = np.empty((1, N))
+        M.exo_headings(exo, exo_h, nxt, nh)
+        out, r, term = np.empty((1, 4)), np.empty(1), np.empty(1, bool)
+        M.step_batch(ego, np.full(1, -1), u[j:j + 1], exo, nxt, nh, hx, hy, ped, PATH, 60, p, out, r, term)
+        want += 0.95 ** j * r[0]
+        ego, exo, exo_h = out, nxt, nh
+    assert taken == L and value == want
+
+
+def test_equal_rollouts_of_a_node_are_copied_and_counted() -> None:
+    # Scenarios of one node in the same state, meeting the same positions, whose noise fires at the
+    # same steps have the same rollout: bounds_along copies it (and still counts its steps).
+    from wm_bench.closedloop.planning.despot.tree import bounds_along
+
+    p = params()
+    K, N, L = 4, 2, 5
+    t = Tree(16, K, N)
+    t.add(-1, -1, np.arange(K), np.tile([10.0, 0.0, 0.0, 2.0], (K, 1)), np.tile([[30.0, 0.0], [15.0, 8.0]], (K, 1, 1)),
+          np.zeros((K, N)), np.zeros(K, bool))
+    paths = np.tile(np.array([[30.0, 0.0], [15.0, 8.0]])[None, :, None, :], (1, 1, L, 1))
+    paths[0, 0, :, 0] += np.arange(1, L + 1) * 1.5  # the car ahead drives away: the ego accelerates
+    u = np.full((K, L), 0.5)
+    u[3, 2] = 0.01  # scenario 3's noise fires at step 2: a rollout of its own
+    alive = np.zeros(L, np.int64)
+    hx, hy, ped = np.full(N, 2.5), np.full(N, 1.2), np.zeros(N, bool)
+    bounds_along(0, 1, paths, np.zeros(K, np.int64), 0, L, L, u, 0.25, hx, hy, ped, PATH, 60, p, t.member, t.term,
+                 t.ego, t.exo, t.exo_h, t.l0, t.u0, t.lo, t.up, alive)
+    one = [M.rollout_one(10.0, 0.0, 0.0, 2.0, t.exo[0, s], t.exo_h[0, s], paths, 0, 0, L, u[s], hx, hy, ped, PATH,
+                         60, p) for s in range(K)]
+    assert one[3][0] != one[0][0]
+    assert t.l0[0] == 0.25 * (((one[0][0] + one[1][0]) + one[2][0]) + one[3][0])
+    np.testing.assert_array_equal(alive, [sum(taken > j for _, taken in one) for j in range(L)])

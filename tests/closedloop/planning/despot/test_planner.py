@@ -9,6 +9,7 @@ import pytest
 
 from wm_bench.closedloop.planning.budget import BudgetConfig, StepBudget
 from wm_bench.closedloop.planning.despot import DespotPlanner
+from wm_bench.closedloop.planning.despot.search import STOP_REASONS
 from wm_bench.closedloop.planning.despot.tree import Tree
 from wm_bench.closedloop.episode import EpisodeConfig, run_world
 from wm_bench.closedloop.planning.history import History
@@ -98,7 +99,7 @@ def test_kernel_and_protocol_build_the_same_tree(straight, warm_sim) -> None:
 def test_node_cap_bounds_the_tree(straight, warm_sim) -> None:
     small = DespotPlanner(cv(), node_cap=150)
     out = small.plan(context(stopped_car_scene(straight), straight, small))  # no budget: the cap stops it
-    assert 100 < out.stats["nodes"] <= 150
+    assert 100 < out.stats["nodes"] <= 150 and STOP_REASONS[int(out.stats["stop"])] == "node_cap"
     assert out.stats["tree_bytes"] == Tree(150, 5, 1).nbytes
     big = DespotPlanner(cv(), node_cap=600)
     assert big.plan(context(stopped_car_scene(straight), straight, big)).stats["nodes"] > 450
@@ -108,6 +109,7 @@ def test_max_trials_bounds_the_search(straight, warm_sim) -> None:
     capped = DespotPlanner(cv(), max_trials=20)  # the release's gamma_1threads trees: ~20 trials
     out = capped.plan(context(stopped_car_scene(straight), straight, capped))
     assert out.stats["trials"] == 20 and out.stats["nodes"] < 4000
+    assert STOP_REASONS[int(out.stats["stop"])] == "max_trials"
     free = DespotPlanner(cv())  # no cap: the node cap stops it (694 trials measured)
     assert free.plan(context(stopped_car_scene(straight), straight, free)).stats["trials"] > 100
     with pytest.raises(ValueError, match="max_trials"):
@@ -121,8 +123,9 @@ def test_options_trajectory_hold_and_sample(straight, warm_sim) -> None:
     assert out.stats["tree_calls"] == 1 and out.stats["rollout_calls"] == 0 and out.stats["nodes"] > 100
     hold = DespotPlanner(cv(), rollout_exo="hold_prediction")
     out = hold.plan(context(stopped_car_scene(straight), straight, hold, _budget(budget)))
-    # Only the root's rollouts (search_depth steps) call the predictor; below, they follow the node's prediction.
-    assert out.stats["rollout_calls"] == 12 and out.stats["tree_calls"] == 100 - 12
+    # One call for the root's rollouts (its prediction over search_depth steps), one per expansion after.
+    assert out.stats["rollout_calls"] == 1 and out.stats["tree_calls"] == out.stats["expanded"] == 100 - 1
+    assert STOP_REASONS[int(out.stats["stop"])] == "budget"
     two = ConstantVelocity(frame_dt=0.3, obs_len=20, fut_len=30, num_modes=2, windows=[20, 3])
     sample = DespotPlanner(two, exo_mode="sample")
     assert not sample.use_kernel

@@ -1,8 +1,8 @@
 """The exo agents' transition in the search: one predictor call for a batch of scenario histories.
 
 A call gets B histories [B, N + 1, T] (the exo rows, then the ego: the release's request order) and
-returns the chosen mode's future [B, N + 1, F, 2] (F = 1 when only the first point is wanted, the
-release's autoregressive use). Through the protocol it is one `predict` on an S = B `Observation`
+returns the chosen mode's first F future points [B, N + 1, F, 2] (F = 1 when only the first point is
+wanted, the release's autoregressive use). Through the protocol it is one `predict` on an S = B `Observation`
 (or ``predict_steps(obs, F)`` when the model has it: only the F points wanted).
 
 Rollout kernels (optional, numba): a predictor with ``rollout_kernel(xy [R, T, 2] float64,
@@ -10,6 +10,11 @@ valid [R, T] bool, window, fut_len, out [R, fut_len, 2] float64)`` and an int ``
 (CV and CA in `wm_bench.models.cv` / `ca`) whose futures are its mode 0 can be run on the gathered
 rows directly: no `Observation`, no mode sort, only the F points wanted. It is used with
 ``exo_mode=top`` only (sampling a mode needs the probabilities).
+
+Row batches (optional): a single-mode predictor with ``predict_rows(xy, valid, heading, velocity,
+object_type [R], length [R], width [R], steps) -> [B, R, steps, 2]`` (GAMMA, `model=gamma`, the
+release's data-collection model) is given the gathered histories directly, since every history of
+one search has the same R agents: no `Observation`, no `Prediction`, one numba call.
 """
 
 from __future__ import annotations
@@ -39,19 +44,29 @@ class ExoPredictor:
         self.graph, self.frame_dt, self.fut_len, self.rng = graph, float(frame_dt), int(fut_len), rng
         self.timeout_s, self.step, self.timeout_cost = timeout_s, step, timeout_cost
         self.seconds = 0.0
+        rows = getattr(predictor, "predict_rows", None)
+        self.rows = rows if callable(rows) and getattr(predictor, "num_modes", None) == 1 else None
+        self._row_info = (np.ascontiguousarray(object_type, dtype=np.int64), np.ascontiguousarray(length, dtype=float),
+                          np.ascontiguousarray(width, dtype=float))
 
-    def __call__(self, xy: np.ndarray, valid: np.ndarray, heading: np.ndarray, vel: np.ndarray, full: bool,
+    def __call__(self, xy: np.ndarray, valid: np.ndarray, heading: np.ndarray, vel: np.ndarray, steps: int,
                  u_mode: np.ndarray | None) -> np.ndarray:
-        """[B, N + 1, F, 2] futures (F = fut_len if `full`, else 1) of histories xy [B, N + 1, T, 2] etc.;
-        u_mode [B, N + 1] uniforms pick each row's mode when sampling (None: the most likely mode)."""
+        """[B, N + 1, F, 2] futures (their first F = min(steps, fut_len) points) of histories
+        xy [B, N + 1, T, 2] etc.; u_mode [B, N + 1] uniforms pick each row's mode when sampling (None:
+        the most likely mode)."""
         B, R = xy.shape[:2]
-        F = self.fut_len if full else 1
+        F = max(1, min(int(steps), self.fut_len))
         t0 = time.perf_counter()
         if self.use_kernel:
             out = np.empty((B * R, F, 2))
             self.predictor.rollout_kernel(xy.reshape(B * R, -1, 2), valid.reshape(B * R, -1),
                                           self.predictor.rollout_window, F, out)
             fut = out.reshape(B, R, F, 2)
+        elif self.rows is not None:
+            try:
+                fut = self.rows(xy, valid, heading, vel, *self._row_info, F)
+            except Exception as exc:  # a broken model fails its episode, not the run
+                raise PredictorFailure("predictor_error", f"{type(exc).__name__}: {exc}") from exc
         else:
             fut = self._protocol(xy, valid, heading, vel, u_mode, F)[:, :, :F]
         seconds = time.perf_counter() - t0

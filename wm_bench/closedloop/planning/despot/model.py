@@ -28,12 +28,32 @@ NUM_ACTIONS = 3
 
 
 @njit(cache=True)
+def nearest_ahead(x: float, y: float, path: np.ndarray, n_path: int) -> int:
+    """Index of the path point nearest to (x, y), found walking forward from the path's start to the
+    first local minimum of the distance (the search's ego only moves forward along the root's path)."""
+    best = np.hypot(path[0, 0] - x, path[0, 1] - y)
+    for k in range(1, n_path):
+        d = np.hypot(path[k, 0] - x, path[k, 1] - y)
+        if d > best:
+            return k - 1
+        best = d
+    return n_path - 1
+
+
+@njit(cache=True)
 def ego_step(x: float, y: float, h: float, v: float, action: int, u_noise: float, path: np.ndarray, n_path: int,
              p: np.ndarray) -> tuple[float, float, float, float]:
     """One search step of the ego: rear-axle bicycle at the current speed with pure-pursuit steering,
-    then speed += acc x dt unless the noise drops it (u_noise < NOISE_ROBVEL), clipped to [0, VEL_MAX]."""
+    then speed += acc x dt unless the noise drops it (u_noise < NOISE_ROBVEL), clipped to [0, VEL_MAX].
+
+    The path is the root's, fixed for the whole search, while `pure_pursuit` expects a path that
+    starts at the vehicle (the simulator cuts it every frame): steering looks ahead from the path
+    point nearest the ego, as the release's `GetSteerToPath` does from the car's position along the
+    path. (Scanning from the root's first point made a search ego more than ~5 m down the path steer
+    back toward it.)"""
     dt, wb = p[P_DT], p[P_WHEELBASE]
-    steer = pure_pursuit(x, y, h, wb, path, n_path, p[P_PURSUIT], 1.0, p[P_MAX_STEER])
+    k0 = nearest_ahead(x, y, path, n_path)
+    steer = pure_pursuit(x, y, h, wb, path[k0:], n_path - k0, p[P_PURSUIT], 1.0, p[P_MAX_STEER])
     c, s = np.cos(h), np.sin(h)
     rx, ry = x - 0.5 * wb * c + v * c * dt, y - 0.5 * wb * s + v * s * dt
     if wb > 0.0:
@@ -178,3 +198,37 @@ def upper_bounds(v: np.ndarray, steps: int, p: np.ndarray) -> np.ndarray:
     for i in range(v.size):
         out[i] = upper_bound(v[i], steps, p)
     return out
+
+
+
+@njit(cache=True)
+def rollout_one(x: float, y: float, h: float, v: float, exo0: np.ndarray, exo_h0: np.ndarray, paths: np.ndarray,
+                k: int, col0: int, steps: int, u_noise: np.ndarray, hx: np.ndarray, hy: np.ndarray,
+                is_ped: np.ndarray, path: np.ndarray, n_path: int, p: np.ndarray) -> tuple[float, int]:
+    """(discounted default-policy return, steps taken) of one scenario whose exo agents follow known
+    positions: the ego (x, y, h, v) and the agents exo0 [N, 2] / exo_h0 [N] now; after step j the
+    agents are at paths[k, :, min(col0 + j, F - 1)] (paths [P, N, F, 2]); u_noise [>= steps] the ego's
+    noise uniforms. Stops at the first collision (a terminal step). The arithmetic of `steps` rounds
+    of `step_batch` with the default action."""
+    N, F = paths.shape[1], paths.shape[2]
+    prev, prev_h = exo0.copy(), exo_h0.copy()
+    nxt, nh = np.empty((N, 2)), np.empty(N)
+    value, disc = 0.0, 1.0
+    for j in range(steps):
+        col = min(col0 + j, F - 1)
+        for i in range(N):
+            nxt[i, 0], nxt[i, 1] = paths[k, i, col, 0], paths[k, i, col, 1]
+            dx, dy = nxt[i, 0] - prev[i, 0], nxt[i, 1] - prev[i, 1]
+            nh[i] = np.arctan2(dy, dx) if dx * dx + dy * dy > 0.0025 else prev_h[i]
+        a = default_action(x, y, h, v, prev, hx, hy, p)
+        nx_, ny_, nh_, nv = ego_step(x, y, h, v, a, u_noise[j], path, n_path, p)
+        hit = in_collision(nx_, ny_, nh_, nxt, nh, hx, hy, is_ped, p)
+        r, term = step_reward(hit, v, nv, a, p)
+        value += disc * r
+        if term:
+            return value, j + 1
+        x, y, h, v = nx_, ny_, nh_, nv
+        prev[:, :] = nxt
+        prev_h[:] = nh
+        disc *= p[P_GAMMA]
+    return value, steps

@@ -6,7 +6,8 @@ within `observe_radius` m, by distance); the search (`search.py`) picks an accel
 current speed +- acc / control_freq (1 m/s), clipped to [0, vel_max] (the simulator steers by pure
 pursuit). Then scenario 0's root is rolled forward `fut_len` steps with the predictor (the ego row
 too) and logged as the step's prediction for the dynamic metrics (the release's
-``predicted_car_j`` / ``predicted_agents_j``), outside the budget.
+``predicted_car_j`` / ``predicted_agents_j``), outside the budget; not when the context says no
+prediction is wanted (a data-collection driver, which uses the command only).
 
 A started `StepBudget` in `PlanContext.budget` bounds the search (every predictor call charged with
 its S x N rows, every simulated scenario step charged); without one it runs to the node cap. No
@@ -89,7 +90,10 @@ class DespotPlanner:
         stats = search.stats()
         if ctx.budget is not None:
             stats.update(ctx.budget.stats())
-        pred_xy, log_calls = self._log_prediction(search, search.exo, ctx.fut_len)
+        if ctx.want_prediction:
+            pred_xy, log_calls = self._log_prediction(search, search.exo, ctx.fut_len)
+        else:  # a driver: the rollout's fut_len predictor calls would be thrown away
+            rows, pred_xy, log_calls = rows[:0], np.zeros((0, 1, ctx.fut_len, 2)), 0
         stats["log_calls"] = float(log_calls)
         stats["action"] = float(action)
         speed = float(search.root.ego[3])
@@ -138,7 +142,7 @@ class DespotPlanner:
             gather_history(np.zeros(1, np.int64), np.zeros(1, np.int64), 0, np.empty((1, 1, R, 2)),
                            np.empty((1, 1, R)), t.parent, t.depth, t.ego, t.exo, t.exo_h, r.hist_xy, r.hist_valid,
                            r.hist_h, r.hist_v, float(r.params[M.P_DT]), xy, valid, h, v)
-            fut = exo(xy, valid, h, v, True, None)[0]
+            fut = exo(xy, valid, h, v, steps, None)[0]
             return fut[:, None, :steps], 1
         roll_xy, roll_h = np.empty((1, steps, R, 2)), np.empty((1, steps, R))
         prev = np.concatenate([r.exo, r.ego[None, :2]])
@@ -149,7 +153,7 @@ class DespotPlanner:
             gather_history(np.zeros(1, np.int64), np.zeros(1, np.int64), j, roll_xy, roll_h, t.parent, t.depth, t.ego,
                            t.exo, t.exo_h, r.hist_xy, r.hist_valid, r.hist_h, r.hist_v, float(r.params[M.P_DT]), xy,
                            valid, h, v)
-            nxt = np.ascontiguousarray(exo(xy, valid, h, v, False, None)[:, :, 0])
+            nxt = np.ascontiguousarray(exo(xy, valid, h, v, 1, None)[:, :, 0])
             nh = np.empty((1, R))
             M.exo_headings(prev[None], prev_h[None], nxt, nh)
             roll_xy[0, j], roll_h[0, j] = nxt[0], nh[0]

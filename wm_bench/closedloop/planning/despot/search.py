@@ -26,12 +26,16 @@ import numpy as np
 
 from wm_bench.closedloop.planning.despot.exo import ExoPredictor
 from wm_bench.closedloop.planning.despot.model import (NUM_ACTIONS, P_GAMMA, default_action, exo_headings, step_batch,
-                                              upper_bounds)
-from wm_bench.closedloop.planning.despot.tree import Tree, add_children, backup, choose_child, gather_history
+                                                       upper_bounds)
+from wm_bench.closedloop.planning.despot.tree import (Tree, backup, bounds_along, choose_child, expand_children,
+                                                      gather_history)
 
 EXO_MODES = ("top", "sample")
 EXO_STEPS = ("first_point", "trajectory")
 ROLLOUT_EXO = ("predictor", "hold_prediction")
+# Why a search ended (`stats()["stop"]` is the index): the trial cap, the budget, the root's gap closed,
+# the node cap left no room for an expansion, or a trial descended to a leaf it could not expand.
+STOP_REASONS = ("max_trials", "budget", "gap", "node_cap", "no_expansion")
 
 
 @dataclass(frozen=True)
@@ -98,11 +102,13 @@ class Search:
         self.tree = Tree(cfg.node_cap, K, N)
         self.counts = {"trials": 0, "expanded": 0, "tree_calls": 0, "rollout_calls": 0}
         self.root_traj: np.ndarray | None = None  # [K, N, F, 2] with exo_step=trajectory
+        self.stop: str | None = None  # one of STOP_REASONS once `run()` returns
 
     # -- the predictor ------------------------------------------------------------------------------
     def _predict(self, nodes: np.ndarray, scen: np.ndarray, n_roll: int, roll_xy: np.ndarray, roll_h: np.ndarray,
-                 depth: int, full: bool, kind: str) -> np.ndarray:
-        """[B, N + 1, F, 2] the chosen futures of B (node, scenario) histories after n_roll rollout frames."""
+                 depth: int, steps: int, kind: str) -> np.ndarray:
+        """[B, N + 1, F, 2] the chosen futures (F = min(steps, fut_len)) of B (node, scenario) histories
+        after n_roll rollout frames."""
         B, R, T, t = nodes.size, self.N + 1, self.T, self.tree
         xy, valid = np.empty((B, R, T, 2)), np.empty((B, R, T), np.bool_)
         h, v = np.empty((B, R, T)), np.empty((B, R, T, 2))
@@ -110,7 +116,7 @@ class Search:
         gather_history(nodes, scen, n_roll, roll_xy, roll_h, t.parent, t.depth, t.ego, t.exo, t.exo_h, r.hist_xy,
                        r.hist_valid, r.hist_h, r.hist_v, float(self.p[0]), xy, valid, h, v)
         u_mode = self.u[scen, min(depth, self.d_max - 1), 1:] if self.cfg.exo_mode == "sample" else None
-        fut = self.exo(xy, valid, h, v, full, u_mode)
+        fut = self.exo(xy, valid, h, v, steps, u_mode)
         self.counts[kind] += 1
         if self.budget is not None:
             self.budget.charge_predictor(B * R)
@@ -124,15 +130,18 @@ class Search:
         return self.budget is not None and self.budget.exhausted()
 
     # -- bounds ---------------------------------------------------------------------------------------
-    def _rollouts(self, nodes: np.ndarray, scen: np.ndarray, hold: np.ndarray | None) -> np.ndarray:
+    def _rollout_steps(self, depth: int) -> int:
+        return max(min(self.cfg.max_policy_sim_len, self.cfg.search_depth - depth), 0)
+
+    def _rollouts(self, nodes: np.ndarray, scen: np.ndarray) -> np.ndarray:
         """[B] default-policy returns (discounted from the nodes, all at one depth) of live (node, scenario)
-        pairs; `hold` [B, N, F, 2]: the prediction the exo agents follow (their step j is hold[:, :, j + 1])."""
+        pairs, the exo agents moved by one predictor call per rollout step (`rollout_exo=predictor`)."""
         B, N, t = nodes.size, self.N, self.tree
         value = np.zeros(B)
         if B == 0:
             return value
         d0 = int(t.depth[nodes[0]])
-        steps = min(self.cfg.max_policy_sim_len, self.cfg.search_depth - d0)
+        steps = self._rollout_steps(d0)
         ego, exo, exo_h = t.ego[nodes, scen].copy(), t.exo[nodes, scen].copy(), t.exo_h[nodes, scen].copy()
         alive = np.ones(B, np.bool_)
         roll_xy, roll_h = np.empty((B, max(steps, 1), N + 1, 2)), np.empty((B, max(steps, 1), N + 1))
@@ -143,13 +152,7 @@ class Search:
             if idx.size == 0:
                 break
             d = d0 + j
-            if self.root_traj is not None:
-                nxt = self.root_traj[scen[idx], :, min(d, self.root_traj.shape[2] - 1)]
-            elif hold is not None:
-                nxt = hold[idx, :, min(j + 1, hold.shape[2] - 1)]
-            else:
-                nxt = self._predict(nodes[idx], scen[idx], j, roll_xy[idx], roll_h[idx], d, False,
-                                    "rollout_calls")[:, :N, 0]
+            nxt = self._predict(nodes[idx], scen[idx], j, roll_xy[idx], roll_h[idx], d, 1, "rollout_calls")[:, :N, 0]
             nxt = np.ascontiguousarray(nxt)
             nh = np.empty((idx.size, N))
             exo_headings(exo[idx], exo_h[idx], nxt, nh)
@@ -165,58 +168,63 @@ class Search:
             disc *= self.gamma
         return value
 
-    def _set_bounds(self, nodes: np.ndarray, hold: np.ndarray | None, hold_of: np.ndarray | None) -> None:
-        """Lower (rollouts) and upper bounds of new nodes, all at one depth."""
-        t = self.tree
+    def _set_bounds(self, first: int, last: int, paths: np.ndarray | None, path_of: np.ndarray | None,
+                    col0: int) -> None:
+        """Lower (rollouts) and upper bounds of the new nodes first .. last - 1, all at one depth. With
+        `paths` [P, N, F, 2] the exo agents' positions are known ahead (scenario s follows
+        paths[path_of[s]] from column col0): the rollouts are one kernel; without, predictor calls."""
+        t, r = self.tree, self.root
+        d = int(t.depth[first])
+        steps, w = self._rollout_steps(d), self.gamma ** d / self.K
+        if paths is not None:
+            alive_per_step = np.zeros(max(steps, 1), np.int64)
+            bounds_along(first, last, paths, path_of, col0, steps, self.cfg.search_depth - d,
+                         np.ascontiguousarray(self.u[:, d:d + max(steps, 1), 0]), w, r.hx, r.hy, r.is_ped, r.path, r.path.shape[0], self.p,
+                         t.member, t.term, t.ego, t.exo, t.exo_h, t.l0, t.u0, t.lo, t.up, alive_per_step)
+            for n in alive_per_step[:steps]:  # step by step, as `_rollouts` charges
+                if n:
+                    self._charge_sim(int(n))
+            return
+        nodes = np.arange(first, last)
         ci, ps = np.nonzero(t.member[nodes] & ~t.term[nodes])
         pn = nodes[ci]
-        hp = None if hold is None else hold[hold_of[ps]]
-        vals = self._rollouts(pn, ps, hp)
-        d = int(t.depth[nodes[0]])
-        w = self.gamma ** d / self.K
+        vals = self._rollouts(pn, ps)
         ub = upper_bounds(np.ascontiguousarray(t.ego[pn, ps, 3]), self.cfg.search_depth - d, self.p)
         t.l0[nodes] = w * np.bincount(ci, vals, minlength=nodes.size)
         t.u0[nodes] = w * np.bincount(ci, ub, minlength=nodes.size)
         t.lo[nodes], t.up[nodes] = t.l0[nodes], np.maximum(t.u0[nodes], t.l0[nodes])
 
     # -- expansion ------------------------------------------------------------------------------------
-    def _expand(self, b: int) -> bool:
-        """Create node b's children for every action; False when the node cap leaves no room."""
+    def _expand(self, b: int, live: np.ndarray) -> bool:
+        """Create node b's children for every action from its live scenarios [S]; False when the node
+        cap leaves no room."""
         t, N, K = self.tree, self.N, self.K
-        live = t.live(b)
         S, d = live.size, int(t.depth[b])
         if t.n + NUM_ACTIONS * S > t.capacity:
             return False
-        hold = None
+        paths, path_of, col0 = None, None, 0
         if self.root_traj is not None:
             nxt = self.root_traj[live, :, min(d, self.root_traj.shape[2] - 1)]
+            paths, path_of, col0 = self.root_traj, np.arange(K), d + 1
         else:
-            full = self.cfg.rollout_exo == "hold_prediction"
+            hold = self.cfg.rollout_exo == "hold_prediction"
+            # Holding the prediction: its first point is the step, the rest the children's rollouts.
+            steps = 1 + self._rollout_steps(d + 1) if hold else 1
             fut = self._predict(np.full(S, b, np.int64), live, 0, np.empty((S, 1, N + 1, 2)), np.empty((S, 1, N + 1)),
-                                d, full, "tree_calls")
+                                d, steps, "tree_calls")
             nxt = fut[:, :N, 0]
-            hold = fut[:, :N] if full else None
-        nxt = np.ascontiguousarray(nxt)
-        nh = np.empty((S, N))
-        exo_headings(t.exo[b, live], t.exo_h[b, live], nxt, nh)
+            if hold:
+                paths, col0 = np.ascontiguousarray(fut[:, :N]), 1
+                path_of = np.zeros(K, np.int64)
+                path_of[live] = np.arange(S)
         r = self.root
-        ego0 = t.ego[b, live]
-        u = self.u[live, d, 0]
-        hold_of = None
-        if hold is not None:
-            hold_of = np.zeros(K, np.int64)
-            hold_of[live] = np.arange(S)
-        w = self.gamma ** d / K
         first = t.n
-        ego, rew, term = np.empty((S, 4)), np.empty(S), np.empty(S, np.bool_)
-        for a in range(NUM_ACTIONS):
-            step_batch(ego0, np.full(S, a, np.int64), u, t.exo[b, live], nxt, nh, r.hx, r.hy, r.is_ped, r.path,
-                       r.path.shape[0], self.p, ego, rew, term)
-            t.q_rho[b, a] = w * rew.sum() - self.cfg.pruning_constant
-            t.n = int(add_children(b, a, t.n, live, ego, nxt, nh, term, t.parent, t.depth, t.action, t.member, t.term,
-                                   t.ego, t.exo, t.exo_h, t.child_start, t.child_n))
+        t.n = int(expand_children(b, t.n, live, np.ascontiguousarray(nxt), self.u[live, d, 0], self.gamma ** d / K,
+                                  self.cfg.pruning_constant, r.hx, r.hy, r.is_ped, r.path, r.path.shape[0], self.p,
+                                  t.parent, t.depth, t.action, t.member, t.term, t.ego, t.exo, t.exo_h, t.child_start,
+                                  t.child_n, t.q_rho))
         self._charge_sim(NUM_ACTIONS * S)
-        self._set_bounds(np.arange(first, t.n), hold, hold_of)
+        self._set_bounds(first, t.n, paths, path_of, col0)
         self._backup(b)
         self.counts["expanded"] += 1
         return True
@@ -233,36 +241,65 @@ class Search:
               np.broadcast_to(r.exo_h, (K, self.N)), np.zeros(K, np.bool_))
         if self.cfg.exo_step == "trajectory":
             fut = self._predict(np.zeros(K, np.int64), np.arange(K), 0, np.empty((K, 1, self.N + 1, 2)),
-                                np.empty((K, 1, self.N + 1)), 0, True, "tree_calls")
+                                np.empty((K, 1, self.N + 1)), 0, self.exo.fut_len, "tree_calls")
             self.root_traj = np.ascontiguousarray(fut[:, :self.N])
-        self._set_bounds(np.zeros(1, np.int64), None, None)
-        stop = False
+        self._root_bounds()
         cap = self.cfg.max_trials
-        while (not stop and not self._exhausted() and t.up[0] - t.lo[0] > self.cfg.target_gap
-               and (cap is None or self.counts["trials"] < cap)):
-            b, progressed = 0, False
-            while t.depth[b] < self.cfg.search_depth and t.live(b).size:
-                if not t.expanded(b):
-                    if self._exhausted() or not self._expand(b):
-                        stop = True
-                        break
-                    progressed = True
-                b = int(choose_child(b, self.cfg.xi, K, t.member, t.lo, t.up, t.q_up, t.child_start, t.child_n))
-                if b < 0:
-                    break
-            if b >= 0:
-                self._backup(b)
-            if progressed:
-                self.counts["trials"] += 1
+        self.stop = None
+        while self.stop is None:
+            if cap is not None and self.counts["trials"] >= cap:
+                self.stop = "max_trials"
+            elif self._exhausted():
+                self.stop = "budget"
+            elif t.up[0] - t.lo[0] <= self.cfg.target_gap:
+                self.stop = "gap"
             else:
-                stop = True  # nothing left to expand where the search looks: more trials change nothing
+                self._trial()
         if t.expanded(0):
             return int(np.argmax(t.q_lo[0]))
         return int(default_action(*(float(x) for x in r.ego), r.exo, r.hx, r.hy, self.p))
+
+    def _root_bounds(self) -> None:
+        if self.root_traj is not None:
+            self._set_bounds(0, 1, self.root_traj, np.arange(self.K), 0)
+        elif self.cfg.rollout_exo == "hold_prediction":  # the root's rollout follows the root's prediction
+            K, N = self.K, self.N
+            fut = self._predict(np.zeros(K, np.int64), np.arange(K), 0, np.empty((K, 1, N + 1, 2)),
+                                np.empty((K, 1, N + 1)), 0, max(self._rollout_steps(0), 1), "rollout_calls")
+            self._set_bounds(0, 1, np.ascontiguousarray(fut[:, :N]), np.arange(K), 0)
+        else:
+            self._set_bounds(0, 1, None, None, 0)
+
+    def _trial(self) -> None:
+        """One descent from the root (sets `self.stop` when it cannot make progress)."""
+        t, K = self.tree, self.K
+        b, progressed = 0, False
+        while t.depth[b] < self.cfg.search_depth:
+            live = t.live(b)
+            if not live.size:
+                break
+            if not t.expanded(b):
+                if self._exhausted():
+                    self.stop = "budget"
+                    break
+                if not self._expand(b, live):
+                    self.stop = "node_cap"
+                    break
+                progressed = True
+            b = int(choose_child(b, self.cfg.xi, K, t.member, t.lo, t.up, t.q_up, t.child_start, t.child_n))
+            if b < 0:
+                break
+        if b >= 0:
+            self._backup(b)
+        if progressed:
+            self.counts["trials"] += 1
+        elif self.stop is None:
+            self.stop = "no_expansion"  # nothing left to expand where the search looks: more trials change nothing
 
     def stats(self) -> dict[str, float]:
         t = self.tree
         n = t.n
         return {**{k: float(v) for k, v in self.counts.items()}, "nodes": float(n),
                 "depth": float(t.depth[:n].max()) if n else 0.0, "default_policy": float(not t.expanded(0)),
-                "lower": float(t.lo[0]), "upper": float(t.up[0]), "tree_bytes": float(t.nbytes)}
+                "lower": float(t.lo[0]), "upper": float(t.up[0]), "tree_bytes": float(t.nbytes),
+                "stop": float(STOP_REASONS.index(self.stop)) if self.stop else -1.0}

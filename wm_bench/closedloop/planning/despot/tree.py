@@ -19,7 +19,8 @@ import numpy as np
 import wm_bench.jitcache  # noqa: F401  (before any @njit: caches keyed on all numba sources)
 from numba import njit
 
-from wm_bench.closedloop.planning.despot.model import NUM_ACTIONS
+from wm_bench.closedloop.planning.despot.model import (NUM_ACTIONS, P_NOISE, exo_headings, rollout_one, step_batch,
+                                                       upper_bound)
 
 
 class Tree:
@@ -212,3 +213,93 @@ def add_children(b: int, a: int, n: int, live: np.ndarray, new_ego: np.ndarray, 
         exo_h[c, s, :] = nh[i]
     child_n[b, a] = n - child_start[b, a]
     return n
+
+
+@njit(cache=True)
+def expand_children(b: int, n: int, live: np.ndarray, nxt: np.ndarray, u_noise: np.ndarray, w: float, lam: float,
+                    hx: np.ndarray, hy: np.ndarray, is_ped: np.ndarray, path: np.ndarray, n_path: int, p: np.ndarray,
+                    parent: np.ndarray, depth: np.ndarray, action: np.ndarray, member: np.ndarray, term: np.ndarray,
+                    ego: np.ndarray, exo: np.ndarray, exo_h: np.ndarray, child_start: np.ndarray, child_n: np.ndarray,
+                    q_rho: np.ndarray) -> int:
+    """Node b's children under every action (n nodes so far; returns the new count): its live
+    scenarios live [S] step with the exo agents moving to nxt [S, N, 2] (headings from the jump) and
+    the ego's noise uniforms u_noise [S]; each action's rho = w x its summed step rewards - lam."""
+    S, N = live.size, nxt.shape[1]
+    ego0, exo0, h0 = np.empty((S, 4)), np.empty((S, N, 2)), np.empty((S, N))
+    for i in range(S):
+        ego0[i] = ego[b, live[i]]
+        exo0[i] = exo[b, live[i]]
+        h0[i] = exo_h[b, live[i]]
+    nh = np.empty((S, N))
+    exo_headings(exo0, h0, nxt, nh)
+    new_ego, rew, new_term = np.empty((S, 4)), np.empty(S), np.empty(S, np.bool_)
+    for a in range(q_rho.shape[1]):
+        step_batch(ego0, np.full(S, a, np.int64), u_noise, exo0, nxt, nh, hx, hy, is_ped, path, n_path, p, new_ego,
+                   rew, new_term)
+        q_rho[b, a] = w * rew.sum() - lam
+        n = add_children(b, a, n, live, new_ego, nxt, nh, new_term, parent, depth, action, member, term, ego, exo,
+                         exo_h, child_start, child_n)
+    return n
+
+
+@njit(cache=True)
+def _same_rollout(c: int, s: int, o: int, paths: np.ndarray, path_of: np.ndarray, col0: int, steps: int,
+                  u_noise: np.ndarray, noise: float, ego: np.ndarray, exo: np.ndarray, exo_h: np.ndarray) -> bool:
+    """Scenarios s and o of node c start from the same state, meet the same exo positions and have
+    their noise fire at the same steps: their default-policy rollouts are the same numbers."""
+    for i in range(4):
+        if ego[c, s, i] != ego[c, o, i]:
+            return False
+    for j in range(exo.shape[2]):
+        if exo[c, s, j, 0] != exo[c, o, j, 0] or exo[c, s, j, 1] != exo[c, o, j, 1] or exo_h[c, s, j] != exo_h[c, o, j]:
+            return False
+    for j in range(steps):
+        if (u_noise[s, j] < noise) != (u_noise[o, j] < noise):
+            return False
+    ks, ko, F = path_of[s], path_of[o], paths.shape[2]
+    if ks != ko:
+        for j in range(steps):
+            col = min(col0 + j, F - 1)
+            for i in range(paths.shape[1]):
+                if paths[ks, i, col, 0] != paths[ko, i, col, 0] or paths[ks, i, col, 1] != paths[ko, i, col, 1]:
+                    return False
+    return True
+
+
+@njit(cache=True)
+def bounds_along(first: int, last: int, paths: np.ndarray, path_of: np.ndarray, col0: int, steps: int,
+                 ub_steps: int, u_noise: np.ndarray, w: float, hx: np.ndarray, hy: np.ndarray, is_ped: np.ndarray,
+                 path: np.ndarray, n_path: int, p: np.ndarray, member: np.ndarray, term: np.ndarray, ego: np.ndarray,
+                 exo: np.ndarray, exo_h: np.ndarray, l0: np.ndarray, u0: np.ndarray, lo: np.ndarray, up: np.ndarray,
+                 alive_per_step: np.ndarray) -> None:
+    """Bounds of the new nodes first .. last - 1 (all at one depth) when the exo agents' positions are
+    known ahead: a scenario s follows paths[path_of[s]] from column col0 for `steps` rollout steps
+    (`rollout_one`, noise uniforms u_noise [K, >= steps]); upper bounds over ub_steps; each live
+    scenario weighted w. alive_per_step [steps] counts the scenario steps taken (a rollout that
+    `_same_rollout` shows equal to an earlier one of the node is copied, and counted as taken)."""
+    K = member.shape[1]
+    alive_per_step[:] = 0
+    value, taken = np.empty(K), np.empty(K, np.int64)
+    for c in range(first, last):
+        sl, su = 0.0, 0.0
+        for s in range(K):
+            if not member[c, s] or term[c, s]:
+                continue
+            same = -1
+            for o in range(s):
+                if member[c, o] and not term[c, o] and _same_rollout(c, s, o, paths, path_of, col0, steps, u_noise,
+                                                                     p[P_NOISE], ego, exo, exo_h):
+                    same = o
+                    break
+            if same >= 0:
+                value[s], taken[s] = value[same], taken[same]
+            else:
+                value[s], taken[s] = rollout_one(ego[c, s, 0], ego[c, s, 1], ego[c, s, 2], ego[c, s, 3], exo[c, s],
+                                                 exo_h[c, s], paths, path_of[s], col0, steps, u_noise[s], hx, hy,
+                                                 is_ped, path, n_path, p)
+            for j in range(taken[s]):
+                alive_per_step[j] += 1
+            sl += value[s]
+            su += upper_bound(ego[c, s, 3], ub_steps, p)
+        l0[c], u0[c] = w * sl, w * su
+        lo[c], up[c] = l0[c], max(u0[c], l0[c])
