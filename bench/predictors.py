@@ -1,12 +1,15 @@
 """Predictor latency on CPU: one `predict` call for one scene of 21 agents (20 + the ego), p50 / p95.
 
-    python bench/predictors.py [--models cv ca knn knn_exact sknn lstm slstm_features slstm]
+    python bench/predictors.py [--models cv ca knn knn_exact sknn lstm slstm_features slstm hivt64 hivt128]
                                [--repeats 200] [--stored 200000] [--threads 1]
 
 Each model is built from its conf/model yaml at the demo time base (0.3 s, 20 + 30 frames): CV/CA
 as they are, KNN/S-KNN fitted on `--stored` synthetic samples through fit_batch / fit_end (the
 search cost depends on the index size, not on what it holds), the LSTMs with their initial weights
 (same cost as trained ones). knn_exact is the KNN of the same fit with the brute-force search.
+Scene-level models (HiVT) time the whole call, map encoding included: the lane vectors of the map
+are cached per map object (warm after the warm-up calls), the scene's query and its agent-lane
+edges are built in every call; the table reports the scene's lane vectors and agent-lane edges.
 One torch thread, as a closed-loop worker runs. Prints a table beside the targets and the paper's
 figures, and writes bench/results/predictors.json.
 """
@@ -25,8 +28,10 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 # target p50 on CPU (ms) and the paper's per-call figure (s), by model
-TARGET_MS = {"cv": 0.1, "ca": 0.1, "knn": 2.0, "sknn": 2.0, "lstm": 5.0, "slstm_features": 5.0, "slstm": 15.0}
-PAPER_S = {"cv": 0.001, "ca": 0.001, "knn": 0.224, "sknn": 0.248, "lstm": 0.010, "slstm_features": 0.014}
+TARGET_MS = {"cv": 0.1, "ca": 0.1, "knn": 2.0, "sknn": 2.0, "lstm": 5.0, "slstm_features": 5.0, "slstm": 15.0,
+             "hivt64": 40.0}
+PAPER_S = {"cv": 0.001, "ca": 0.001, "knn": 0.224, "sknn": 0.248, "lstm": 0.010, "slstm_features": 0.014,
+           "hivt64": 0.024, "hivt128": 0.024}
 ROWS = 21
 
 
@@ -41,10 +46,25 @@ def model_config(name: str) -> dict:
         return OmegaConf.to_container(compose("train", overrides=[f"model={name}"]).model, resolve=True)
 
 
+def scene_size(model, obs) -> dict:
+    """Lane vectors and agent-lane edges of the timed scene, for scene-graph models (else {})."""
+    from wm_bench.data.scene_batch import SceneGraphConfig
+
+    cfg = getattr(model, "sample_config", None)
+    if not isinstance(cfg, SceneGraphConfig):
+        return {}
+    from wm_bench.models.scene_adapt import observation_scene_graphs
+
+    batch, _ = observation_scene_graphs(obs, cfg, model.obs_len, model.fut_len)
+    return {"lane_vectors": int(batch.lanes.position.shape[0]),
+            "agent_lane_edges": int(batch.lanes.edge_index.shape[1])}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--models", nargs="+",
-                        default=["cv", "ca", "knn", "knn_exact", "sknn", "lstm", "slstm_features", "slstm"])
+                        default=["cv", "ca", "knn", "knn_exact", "sknn", "lstm", "slstm_features", "slstm", "hivt64",
+                                 "hivt128"])
     parser.add_argument("--repeats", type=int, default=200)
     parser.add_argument("--warmup", type=int, default=10)
     parser.add_argument("--stored", type=int, default=200_000)
@@ -73,10 +93,12 @@ def main() -> int:
         t = time_calls(model, obs, args.repeats, args.warmup) * 1e3
         p50, p95 = float(np.percentile(t, 50)), float(np.percentile(t, 95))
         target = TARGET_MS.get(name)
+        scene = scene_size(model, obs)
         rows.append({"model": name, "p50_ms": p50, "p95_ms": p95, "mean_ms": float(t.mean()),
                      "target_ms": target, "meets_target": None if target is None else p50 < target,
-                     "paper_s": PAPER_S.get(name), "source": source, "setup_s": round(setup, 2)})
-        print(f"{name}: p50 {p50:.3f} ms, p95 {p95:.3f} ms ({source}; setup {setup:.1f} s)", flush=True)
+                     "paper_s": PAPER_S.get(name), "source": source, "setup_s": round(setup, 2), **scene})
+        extra = "".join(f"; {k} {v}" for k, v in scene.items())
+        print(f"{name}: p50 {p50:.3f} ms, p95 {p95:.3f} ms ({source}; setup {setup:.1f} s{extra})", flush=True)
     print(f"\n| model | p50 ms | p95 ms | target ms | paper s |\n|---|---:|---:|---:|---:|")
     for r in rows:
         tgt = "" if r["target_ms"] is None else f"< {r['target_ms']:g} {'ok' if r['meets_target'] else 'MISSED'}"

@@ -15,18 +15,25 @@ from torch.utils.data import DataLoader
 
 from wm_bench.data.batch import collate_agents, collate_scenes
 from wm_bench.data.dataset import AgentDataset, ScenarioGroupedSampler, SceneDataset, seed_worker
+from wm_bench.data.scene_batch import collate_scene_graphs
+from wm_bench.data.scene_dataset import SceneGraphDataset
 from wm_bench.data.store import ScenarioStore
 
 
+CENTRIC = ("agent", "scene", "scene_graph")
+COLLATE = {"agent": collate_agents, "scene": collate_scenes, "scene_graph": collate_scene_graphs}
+
+
 class ScenarioDataModule(pl.LightningDataModule):
-    """Loaders of `AgentBatch` (centric="agent") or `SceneBatch` (centric="scene").
+    """Loaders of `AgentBatch` (centric="agent"), `SceneBatch` (centric="scene") or `SceneGraphBatch`
+    (centric="scene_graph": every agent of a scene, flat, for HiVT / LaneGCN).
 
     Args:
         root: the store folder.
         batch_size: samples per batch (the last batch of an epoch may be smaller).
         num_workers: DataLoader workers; > 0 makes them persistent across epochs.
         train_split, val_split, test_split: split names in the store (None skips that stage).
-        val_mode, test_mode: `AgentDataset` modes for evaluation ("eval_focal" scores the focal
+        val_mode, test_mode: `AgentDataset` / `SceneGraphDataset` modes for evaluation ("eval_focal" scores the focal
             agent, as the release did; "eval_all" every agent present at the last observed frame).
         seed: shuffling seed of the training loader.
         shuffle_window: scenarios whose samples are shuffled together (see `ScenarioGroupedSampler`).
@@ -42,8 +49,8 @@ class ScenarioDataModule(pl.LightningDataModule):
                  shuffle_window: int = 16, cache_size: int = 32, pin_memory: bool = False, center: str = "ego",
                  sample: dict[str, Any] | None = None) -> None:
         super().__init__()
-        if centric not in ("agent", "scene"):
-            raise ValueError(f"centric {centric!r} is not 'agent' or 'scene'")
+        if centric not in CENTRIC:
+            raise ValueError(f"centric {centric!r} is not one of {CENTRIC}")
         self.save_hyperparameters()
         self.root = Path(root)
         self.batch_size, self.num_workers, self.centric = batch_size, num_workers, centric
@@ -52,7 +59,7 @@ class ScenarioDataModule(pl.LightningDataModule):
         self.seed, self.shuffle_window, self.pin_memory, self.center = seed, shuffle_window, pin_memory, center
         self.cache_size = max(cache_size, shuffle_window)
         self.sample = dict(sample or {})
-        self.datasets: dict[str, AgentDataset | SceneDataset] = {}
+        self.datasets: dict[str, AgentDataset | SceneDataset | SceneGraphDataset] = {}
         self._store: ScenarioStore | None = None
 
     @property
@@ -61,7 +68,7 @@ class ScenarioDataModule(pl.LightningDataModule):
             self._store = ScenarioStore(self.root)
         return self._store
 
-    def _dataset(self, stage: str) -> AgentDataset | SceneDataset:
+    def _dataset(self, stage: str) -> AgentDataset | SceneDataset | SceneGraphDataset:
         if stage not in self.datasets:
             split = self.splits[stage]
             if split is None:
@@ -69,6 +76,9 @@ class ScenarioDataModule(pl.LightningDataModule):
             if self.centric == "agent":
                 self.datasets[stage] = AgentDataset(self.store, split, mode=self.modes[stage],
                                                     cache_size=self.cache_size, **self.sample)
+            elif self.centric == "scene_graph":
+                self.datasets[stage] = SceneGraphDataset(self.store, split, mode=self.modes[stage],
+                                                         cache_size=self.cache_size, **self.sample)
             else:
                 self.datasets[stage] = SceneDataset(self.store, split, center=self.center,
                                                     cache_size=self.cache_size, **self.sample)
@@ -86,7 +96,7 @@ class ScenarioDataModule(pl.LightningDataModule):
                                          window=self.shuffle_window)
         workers = self.num_workers
         return DataLoader(ds, batch_size=self.batch_size, sampler=sampler, num_workers=workers,
-                          collate_fn=collate_agents if self.centric == "agent" else collate_scenes,
+                          collate_fn=COLLATE[self.centric],
                           persistent_workers=workers > 0, pin_memory=self.pin_memory,
                           worker_init_fn=seed_worker if workers > 0 else None)
 

@@ -212,7 +212,11 @@ class PredictorModule(pl.LightningModule):
         gen = step_generator(self.seed, batch_idx, self.global_rank, self.device)
         with torch.no_grad():
             traj, prob = self.model.forward_batch(batch, gen)
-            per = agent_frame_metrics(traj, prob, batch.future, batch.future_mask, self.k_eval)
+            future, mask = batch.future, batch.future_mask
+            scored = getattr(batch, "scored", None)  # scene-level batches: the rows the val mode scores
+            if scored is not None:
+                traj, prob, future, mask = traj[scored], prob[scored], future[scored], mask[scored]
+            per = agent_frame_metrics(traj, prob, future, mask, self.k_eval)
             n = int(next(iter(per.values())).shape[0])
             if n:
                 for name, v in per.items():

@@ -37,6 +37,8 @@ MODELS: dict[str, str] = {
     "lstm": "wm_bench.models.lstm:LSTMPredictor",
     "slstm": "wm_bench.models.slstm:SocialLSTM",
     "slstm_features": "wm_bench.models.slstm:SocialFeaturesLSTM",
+    "hivt": "wm_bench.models.hivt:HiVT",  # conf/model: hivt64, hivt128 (published sizes), hivt_tiny
+    "lanegcn": "wm_bench.models.lanegcn:LaneGCN",  # conf/model: lanegcn (published size), lanegcn_tiny
     # The simulator's GAMMA as a predictor: named by path only (models never import closedloop).
     "gamma": "wm_bench.closedloop.gamma_predictor:GammaPredictor",
 }

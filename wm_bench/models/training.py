@@ -1,10 +1,11 @@
 """What ``python train.py`` does, as a function: `train(cfg, run_dir)` (cfg = conf/train.yaml composed).
 
 One path for every model kind. The time base (frame_dt, obs_len, fut_len) comes from the training
-split (or the config); the model says what its batches hold (`sample_config`); the DataModule
-builds exactly those batches. Learned models run `Trainer.fit` with checkpointing (last + best by
-the validation metric), early stopping, CSV and TensorBoard logs; fitted models one epoch of
-``fit_batch`` then ``fit_end``; analytic models a validation pass. Every kind ends with
+split (or the config); the model says what its batches hold (`sample_config`: a `SampleConfig`
+for agent-centric batches, a `SceneGraphConfig` for scene-graph batches, `batch_centric`); the
+DataModule builds exactly those batches. Learned models run `Trainer.fit` with checkpointing
+(last + best by the validation metric), early stopping, CSV and TensorBoard logs; fitted models one
+epoch of ``fit_batch`` then ``fit_end``; analytic models a validation pass. Every kind ends with
 ``<run_dir>/checkpoints/best.ckpt`` and ``last.ckpt`` and a ``train_summary.json``.
 """
 
@@ -26,6 +27,7 @@ from pytorch_lightning.callbacks import EarlyStopping, ModelCheckpoint, RichProg
 from pytorch_lightning.loggers import CSVLogger, TensorBoardLogger
 
 from wm_bench.data.datamodule import ScenarioDataModule
+from wm_bench.data.scene_batch import SceneGraphConfig
 from wm_bench.data.store import ScenarioStore
 from wm_bench.errors import DataError, ValidationError
 from wm_bench.models.checkpoint import BEST, CHECKPOINT_DIR, LAST, load_checkpoint, run_checkpoints
@@ -102,6 +104,12 @@ def resume_checkpoint(resume: Any, run_dir: Path, runs_root: Path, model_name: s
     return path
 
 
+def batch_centric(sample_config: Any) -> str:
+    """The batches a model's `sample_config` asks for: a `SceneGraphConfig` -> "scene_graph" (every
+    agent of a scene in one sample, `wm_bench.data.scene_batch`), else agent-centric samples."""
+    return "scene_graph" if isinstance(sample_config, SceneGraphConfig) else "agent"
+
+
 def _progress(kind: str) -> list[pl.Callback]:
     if kind == "rich":
         return [RichProgressBar()]
@@ -129,7 +137,8 @@ def train(cfg: Mapping[str, Any], run_dir: str | Path) -> TrainResult:
                              num_modes_eval=int(cfg.get("num_modes_eval", 6)))
     kind, name = module.kind, module.model_name
     loader = dict(cfg["loader"])
-    dm = ScenarioDataModule(str(store.root), train_split=splits["train"], val_split=val_split, test_split=None,
+    dm = ScenarioDataModule(str(store.root), centric=batch_centric(module.sample_config),
+                            train_split=splits["train"], val_split=val_split, test_split=None,
                             val_mode=cfg.get("val_mode", "eval_focal"), seed=int(cfg["seed"]),
                             sample={**asdict(module.sample_config), "obs_len": obs_len, "fut_len": fut_len},
                             **loader)

@@ -9,7 +9,10 @@ predictor_s:
   lstm: 0.010
   slstm: 0.014
   slstm_features: 0.014
-  hivt: 0.024
+  hivt: &hivt 0.024     # HiVT at any size (the paper gives one figure): the run names of conf/model/hivt*.yaml
+  hivt64: *hivt
+  hivt128: *hivt
+  hivt_tiny: *hivt
   lanegcn: 0.024
   gamma: 0.001
 # One simulated scenario step inside a search (ego bicycle step, reward, collision test): the release's

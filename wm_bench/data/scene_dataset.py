@@ -1,0 +1,59 @@
+"""`SceneGraphDataset`: one scene-graph sample per scenario of a split (`wm_bench.data.scene_batch`).
+
+Items are `SceneGraphItem`s (collate with `collate_scene_graphs`); like the other datasets of
+`wm_bench.data.dataset` it reads each scenario once at construction (to fix the time base and
+to drop scenarios with no track at the last observed frame) and keeps extracted samples in a
+bounded LRU cache. Lane vectors and lane nodes are cached per map by the data API itself.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from wm_bench.data.dataset import ScenarioSource, _check_index, _ScenarioDataset
+from wm_bench.data.samples import MODES, history_mask, windows
+from wm_bench.data.scene_batch import SceneGraphConfig, SceneGraphItem, extract_scene_graph
+
+
+class SceneGraphDataset(_ScenarioDataset):
+    """Scene-graph samples of one split.
+
+    Args:
+        source: a `ScenarioStore` or any `ScenarioSource`.
+        split: split name (None = every scenario).
+        mode: "train" | "eval_focal" | "eval_all": which agents a sample marks `scored`.
+        obs_len, fut_len: frames of history / future; None = the store's (must then be uniform).
+        cache_size: scenarios whose samples are kept (LRU).
+        **config: `SceneGraphConfig` fields (lane_radius, max_agents, observed_only, lane_nodes, ...).
+    """
+
+    def __init__(self, source: ScenarioSource, split: str | None = "train", mode: str = "train",
+                 obs_len: int | None = None, fut_len: int | None = None, cache_size: int = 32, **config: Any) -> None:
+        if mode not in MODES:
+            raise ValueError(f"mode {mode!r} is not one of {MODES}")
+        cfg = SceneGraphConfig(**config)
+        super().__init__(source, split, cfg, obs_len, fut_len, cache_size)  # type: ignore[arg-type]
+        self.mode = mode
+        keep = []
+        for si, sid in enumerate(self.scenario_ids):
+            s = source.load(sid)
+            self._scan(s)
+            hist, _ = windows(s, self.obs_len, self.fut_len)
+            if history_mask(s, hist, cfg.observed_only)[:, -1].any():
+                keep.append(si)
+        self.sample_scenario = np.asarray(keep, dtype=np.int32)
+
+    def __len__(self) -> int:
+        return int(self.sample_scenario.shape[0])
+
+    def _extract(self, si: int) -> SceneGraphItem:
+        s = self.source.load(self.scenario_ids[si])
+        return extract_scene_graph(s, self.source.map(s.map_id), self.config, self.mode, self.obs_len,  # type: ignore[arg-type]
+                                   self.fut_len, scenario_index=si)
+
+    def __getitem__(self, i: int) -> SceneGraphItem:
+        """The sample of the i-th kept scenario; its arrays are the cache's (copy before writing)."""
+        si = int(self.sample_scenario[_check_index(i, len(self))])
+        return self._cache.get_or(si, lambda: self._extract(si))
