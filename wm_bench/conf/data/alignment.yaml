@@ -11,8 +11,8 @@ defaults:
 name: alignment
 maps: [beijing, chandni_chowk, magic, shi_men_er_lu]
 seed: 0
-num_episodes: 23400       # DESPOT ego: 2.56 windows per 60 s episode on the four maps (80 episodes measured 2026-12-22: 205 windows;
-                          # the GAMMA ego: 2.48 over 400, data=alignment_gamma)
+num_episodes: 23400       # DESPOT ego: 2.56 windows per 60 s episode on the four maps (1,200 episodes, 2026-12-22:
+                          # 3,077 windows; the GAMMA ego: 2.54 over 1,250, data=alignment_gamma)
 episodes_per_shard: 50
 episode_s: 60.0
 frame_dt: 0.3

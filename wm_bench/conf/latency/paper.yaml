@@ -13,7 +13,8 @@ predictor_s:
   hivt64: *hivt
   hivt128: *hivt
   hivt_tiny: *hivt
-  lanegcn: 0.024
+  lanegcn: &lanegcn 0.024  # LaneGCN at any size: the run names of conf/model/lanegcn*.yaml
+  lanegcn_tiny: *lanegcn
   gamma: 0.001
 # One simulated scenario step inside a search (ego bicycle step, reward, collision test): the release's
 # C++ took microseconds; ours, measured by `python -m wm_bench.closedloop.planning.profile`, is of the same order.
