@@ -229,3 +229,10 @@ def test_a_missing_store_other_than_the_demo_is_an_error(tmp_path):
         ensure_store(tmp_path / "elsewhere", data_root=tmp_path / "data")
     root = write_store(tmp_path / "data" / "demo", n_val=0, n_test=0)
     assert ensure_store(root, data_root=tmp_path / "data") == (root, [])  # an existing demo store is reused
+
+
+def test_trainer_gpu_is_ddp_with_bf16_over_the_cpu_defaults(tmp_path):
+    cfg = compose_train(tmp_path, tmp_path / "runs", "model=hivt_tiny", "trainer=gpu")
+    t = cfg.trainer
+    assert (t.accelerator, t.devices, t.strategy, t.precision) == ("gpu", -1, "ddp", "bf16-mixed")
+    assert t.max_epochs == 1 and t.limit_train_batches == 2  # the overrides still apply over the group

@@ -29,6 +29,8 @@ def main(cfg: DictConfig) -> None:
     from wm_bench.models.training import train
 
     result = train(cfg, Path(HydraConfig.get().runtime.output_dir))
+    if not result.global_zero:
+        return  # a DDP worker: rank 0 reports the run
     shown = {k: round(v, 4) for k, v in sorted(result.metrics.items()) if k.startswith("val/")}
     print(f"{result.model_name} ({result.kind}): {result.epochs} epochs in {result.seconds:.1f} s; {shown}")
     print(f"checkpoint: {result.best.resolve()}")

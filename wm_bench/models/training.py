@@ -46,6 +46,7 @@ class TrainResult:
     epochs: int
     seconds: float
     module: PredictorModule  # the trained module, in memory
+    global_zero: bool = True  # False in the other processes of a DDP run (they write and print nothing)
 
 
 def _plain(cfg: Any) -> Any:
@@ -189,7 +190,7 @@ def train(cfg: Mapping[str, Any], run_dir: str | Path) -> TrainResult:
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if getattr(v, "numel", lambda: 0)() == 1}
     result = TrainResult(run_dir=run_dir, model_name=name, kind=kind, best=best, last=ckpt_dir / LAST,
                          metrics=metrics, epochs=int(trainer.current_epoch), seconds=time.perf_counter() - t0,
-                         module=module)
+                         module=module, global_zero=bool(trainer.is_global_zero))
     summary = {"model": name, "kind": kind, "store": str(Path(cfg["store"]).resolve()), "splits": splits,
                "frame_dt": frame_dt, "obs_len": obs_len, "fut_len": fut_len,
                "train_samples": len(dm.datasets["train"]), "best": str(best), "last": str(result.last),
