@@ -1,15 +1,17 @@
 """Predictor latency on CPU: one `predict` call for one scene of 21 agents (20 + the ego), p50 / p95.
 
-    python bench/predictors.py [--models cv ca knn knn_exact sknn lstm slstm_features slstm hivt64 hivt128]
+    python bench/predictors.py [--models cv ca knn knn_exact sknn lstm slstm_features slstm hivt64 hivt128
+                                         lanegcn]
                                [--repeats 200] [--stored 200000] [--threads 1]
 
 Each model is built from its conf/model yaml at the demo time base (0.3 s, 20 + 30 frames): CV/CA
 as they are, KNN/S-KNN fitted on `--stored` synthetic samples through fit_batch / fit_end (the
 search cost depends on the index size, not on what it holds), the LSTMs with their initial weights
 (same cost as trained ones). knn_exact is the KNN of the same fit with the brute-force search.
-Scene-level models (HiVT) time the whole call, map encoding included: the lane vectors of the map
+Scene-level models (HiVT, LaneGCN) time the whole call, map encoding included: the lane vectors of the map
 are cached per map object (warm after the warm-up calls), the scene's query and its agent-lane
-edges are built in every call; the table reports the scene's lane vectors and agent-lane edges.
+edges (LaneGCN: the lane-node crop and its dilated edges) are built in every call; the table reports
+the scene's lane vectors and agent-lane edges, or lane nodes and node edges.
 One torch thread, as a closed-loop worker runs. Prints a table beside the targets and the paper's
 figures, and writes bench/results/predictors.json.
 """
@@ -29,9 +31,9 @@ sys.path.insert(0, str(REPO))
 
 # target p50 on CPU (ms) and the paper's per-call figure (s), by model
 TARGET_MS = {"cv": 0.1, "ca": 0.1, "knn": 2.0, "sknn": 2.0, "lstm": 5.0, "slstm_features": 5.0, "slstm": 15.0,
-             "hivt64": 40.0}
+             "hivt64": 40.0, "lanegcn": 60.0}
 PAPER_S = {"cv": 0.001, "ca": 0.001, "knn": 0.224, "sknn": 0.248, "lstm": 0.010, "slstm_features": 0.014,
-           "hivt64": 0.024, "hivt128": 0.024}
+           "hivt64": 0.024, "hivt128": 0.024, "lanegcn": 0.024}
 ROWS = 21
 
 
@@ -47,7 +49,8 @@ def model_config(name: str) -> dict:
 
 
 def scene_size(model, obs) -> dict:
-    """Lane vectors and agent-lane edges of the timed scene, for scene-graph models (else {})."""
+    """Lane vectors and agent-lane edges (or lane nodes and their edges) of the timed scene, for
+    scene-graph models (else {})."""
     from wm_bench.data.scene_batch import SceneGraphConfig
 
     cfg = getattr(model, "sample_config", None)
@@ -56,6 +59,10 @@ def scene_size(model, obs) -> dict:
     from wm_bench.models.scene_adapt import observation_scene_graphs
 
     batch, _ = observation_scene_graphs(obs, cfg, model.obs_len, model.fut_len)
+    if batch.nodes is not None:
+        n = batch.nodes
+        edges = sum(int(e.shape[1]) for e in (*n.pre, *n.suc, n.left, n.right))
+        return {"lane_nodes": int(n.ctrs.shape[0]), "node_edges": edges}
     return {"lane_vectors": int(batch.lanes.position.shape[0]),
             "agent_lane_edges": int(batch.lanes.edge_index.shape[1])}
 
@@ -64,7 +71,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--models", nargs="+",
                         default=["cv", "ca", "knn", "knn_exact", "sknn", "lstm", "slstm_features", "slstm", "hivt64",
-                                 "hivt128"])
+                                 "hivt128", "lanegcn"])
     parser.add_argument("--repeats", type=int, default=200)
     parser.add_argument("--warmup", type=int, default=10)
     parser.add_argument("--stored", type=int, default=200_000)

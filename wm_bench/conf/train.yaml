@@ -1,6 +1,6 @@
-# python train.py [model=cv|ca|knn|sknn|lstm|slstm|slstm_features|custom] [data_root=DIR] [store=DIR]
-#                 [trainer.max_epochs=N] [trainer.accelerator=gpu trainer.devices=4 trainer.strategy=ddp]
-#                 [resume=true|PATH] [seed=N]
+# python train.py [model=cv|ca|knn|sknn|lstm|slstm|slstm_features|hivt64|hivt128|lanegcn|custom] [store=DIR]
+#                 [trainer.max_epochs=N] [trainer=gpu] [trainer.accelerator=gpu trainer.devices=4 trainer.strategy=ddp]
+#                 [data_root=DIR] [resume=true|PATH] [seed=N]
 # Trains (or, for CV/CA, just checkpoints) one model on the store's train split, validating on its
 # val split, and writes outputs/train/<model>/<timestamp>/ (checkpoints/best.ckpt + last.ckpt, csv/,
 # tensorboard/, train_summary.json). Later commands find it with ckpt=auto. With the default store
