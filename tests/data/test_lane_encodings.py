@@ -16,31 +16,27 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.data._nets import NETS
 from tests.data.maps._graphs import junction, make_graph
 from wm_bench.data.lane_vectors import (HIVT_RADIUS, TURN_THRESHOLD_DEG, TurnDirection, build_lane_pieces,
                                         collate_scene_lanes, lane_turn_angles, lane_vectors, scene_lane_vectors,
                                         turn_directions)
-from wm_bench.data.maps.sumo import read_sumo_net
 from wm_bench.data.types import LaneKind
 
-NETS = ("beijing", "chandni_chowk")
 
-
-@pytest.fixture(scope="module")
-def graphs(summit_maps):
-    return {name: read_sumo_net(summit_maps[name]) for name in NETS}
 
 
 @pytest.mark.realdata
-def test_handedness_of_the_two_nets(graphs):
-    assert not graphs["beijing"].lefthand and graphs["chandni_chowk"].lefthand
-    assert lane_vectors(graphs["chandni_chowk"]).lefthand and not lane_vectors(graphs["beijing"]).lefthand
+def test_handedness_of_the_two_nets(handed_graphs):
+    right, left = handed_graphs["beijing"], handed_graphs["chandni_chowk"]
+    assert not right.lefthand and left.lefthand
+    assert lane_vectors(left).lefthand and not lane_vectors(right).lefthand
 
 
 @pytest.mark.realdata
 @pytest.mark.parametrize("name", NETS)
-def test_vectors_are_the_lane_pieces_vectors(graphs, name):
-    g = graphs[name]
+def test_vectors_are_the_lane_pieces_vectors(handed_graphs, name):
+    g = handed_graphs[name]
     vec, pieces = lane_vectors(g), build_lane_pieces(g)
     assert np.array_equal(vec.start, pieces.start[pieces.mask])  # to the bit: same resampling
     assert np.array_equal(vec.delta, pieces.delta[pieces.mask])
@@ -50,8 +46,8 @@ def test_vectors_are_the_lane_pieces_vectors(graphs, name):
 
 @pytest.mark.realdata
 @pytest.mark.parametrize("name", NETS)
-def test_vectors_chain_along_each_lane_from_its_first_to_its_last_point(graphs, name):
-    g = graphs[name]
+def test_vectors_chain_along_each_lane_from_its_first_to_its_last_point(handed_graphs, name):
+    g = handed_graphs[name]
     vec = lane_vectors(g)
     off = vec.lane_offsets
     ends = vec.start + vec.delta
@@ -67,8 +63,8 @@ def test_vectors_chain_along_each_lane_from_its_first_to_its_last_point(graphs, 
 
 @pytest.mark.realdata
 @pytest.mark.parametrize("name", NETS)
-def test_vector_attributes_are_those_of_their_lane(graphs, name):
-    g = graphs[name]
+def test_vector_attributes_are_those_of_their_lane(handed_graphs, name):
+    g = handed_graphs[name]
     vec = lane_vectors(g)
     turn = turn_directions(g)
     for i in range(g.num_lanes):
@@ -106,8 +102,8 @@ def reference_turn_angle(g, i: int) -> float:
 
 @pytest.mark.realdata
 @pytest.mark.parametrize("name", NETS)
-def test_turn_labels_agree_with_the_sign_of_the_heading_change(graphs, name):
-    g = graphs[name]
+def test_turn_labels_agree_with_the_sign_of_the_heading_change(handed_graphs, name):
+    g = handed_graphs[name]
     ref = np.array([reference_turn_angle(g, i) for i in range(g.num_lanes)])
     got = lane_turn_angles(g)
     assert np.array_equal(np.isnan(got), np.isnan(ref))
@@ -124,10 +120,10 @@ def test_turn_labels_agree_with_the_sign_of_the_heading_change(graphs, name):
 
 @pytest.mark.realdata
 @pytest.mark.parametrize("name", NETS)
-def test_turns_agree_with_sumo_connection_directions(graphs, summit_maps, name):
+def test_turns_agree_with_sumo_connection_directions(handed_graphs, summit_maps, name):
     """SUMO labels each junction lane's connection l/r/s/...; its full left and right turns must come
     out LEFT and RIGHT (never the opposite), on the left-hand net as on the right-hand one."""
-    g = graphs[name]
+    g = handed_graphs[name]
     text = Path(summit_maps[name]).read_text()
     via = dict(re.findall(r'<connection [^>]*via="([^"]+)"[^>]*dir="(\w)"', text))
     row = {lane_id: i for i, lane_id in enumerate(g.lane_ids)}
@@ -185,8 +181,8 @@ def scene_agents(g, rng: np.random.Generator, n: int = 21) -> np.ndarray:
 
 @pytest.mark.realdata
 @pytest.mark.parametrize("name", NETS)
-def test_scene_query_matches_brute_force(graphs, name):
-    g = graphs[name]
+def test_scene_query_matches_brute_force(handed_graphs, name):
+    g = handed_graphs[name]
     vec = lane_vectors(g)
     agents = scene_agents(g, np.random.default_rng(3))
     s = scene_lane_vectors(vec, agents, HIVT_RADIUS)
@@ -210,9 +206,9 @@ def test_scene_query_with_no_agent_near_a_lane():
 
 
 @pytest.mark.realdata
-def test_collate_scene_lanes_offsets_agents_and_vectors(graphs):
+def test_collate_scene_lanes_offsets_agents_and_vectors(handed_graphs):
     rng = np.random.default_rng(5)
-    scenes = [scene_lane_vectors(lane_vectors(graphs[n]), scene_agents(graphs[n], rng, a), HIVT_RADIUS)
+    scenes = [scene_lane_vectors(lane_vectors(handed_graphs[n]), scene_agents(handed_graphs[n], rng, a), HIVT_RADIUS)
               for n, a in (("beijing", 7), ("chandni_chowk", 12), ("beijing", 3))]
     b = collate_scene_lanes(scenes)
     na = np.array([s.num_agents for s in scenes])

@@ -15,23 +15,18 @@ import numpy as np
 import pytest
 import shapely
 
+from tests.data._nets import NETS
 from tests.data.maps._graphs import junction, make_graph, straight_road
 from wm_bench.data.lane_nodes import (CROSS_ANGLE, CROSS_DIST, NUM_SCALES, collate_lane_nodes, crop_lane_nodes,
                                       lane_nodes)
 from wm_bench.data.lane_vectors import TurnDirection, lane_vectors
 from wm_bench.data.maps.lane_graph import NO_LANE
-from wm_bench.data.maps.sumo import read_sumo_net
 from wm_bench.data.types import LaneKind
 
-NETS = ("beijing", "chandni_chowk")
 # SUMO puts a connection's end exactly on the successor's first point (0.000 m on the SUMMIT nets,
 # see tests/data/maps/test_sumo.py); 1 mm allows for rounding.
 CONTINUITY_TOL = 1e-3
 
-
-@pytest.fixture(scope="module")
-def graphs(summit_maps):
-    return {name: read_sumo_net(summit_maps[name]) for name in NETS}
 
 
 def pairs(e: np.ndarray) -> set[tuple[int, int]]:
@@ -44,8 +39,8 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 @pytest.mark.realdata
 @pytest.mark.parametrize("name", NETS)
-def test_nodes_are_the_lane_vectors_with_their_lane_attributes(graphs, name):
-    g = graphs[name]
+def test_nodes_are_the_lane_vectors_with_their_lane_attributes(handed_graphs, name):
+    g = handed_graphs[name]
     n, vec = lane_nodes(g), lane_vectors(g)
     assert np.array_equal(n.ctrs, vec.start + 0.5 * vec.delta) and np.array_equal(n.feats, vec.delta)
     assert np.array_equal(n.node, np.arange(n.num_nodes)) and np.array_equal(n.lane, vec.lane)
@@ -58,8 +53,8 @@ def test_nodes_are_the_lane_vectors_with_their_lane_attributes(graphs, name):
 
 @pytest.mark.realdata
 @pytest.mark.parametrize("name", NETS)
-def test_node_directions_agree_with_the_lane_travel_direction(graphs, name):
-    g = graphs[name]
+def test_node_directions_agree_with_the_lane_travel_direction(handed_graphs, name):
+    g = handed_graphs[name]
     n = lane_nodes(g)
     lines = shapely.linestrings(g.centerline, indices=np.repeat(np.arange(g.num_lanes), np.diff(g.centerline_offsets)))
     length = shapely.length(lines)[n.lane]
@@ -100,8 +95,8 @@ def compose(a: set[tuple[int, int]], b: set[tuple[int, int]]) -> set[tuple[int, 
 
 @pytest.mark.realdata
 @pytest.mark.parametrize("name", NETS)
-def test_every_adjacency_resolves_and_successors_start_where_nodes_end(graphs, name):
-    g = graphs[name]
+def test_every_adjacency_resolves_and_successors_start_where_nodes_end(handed_graphs, name):
+    g = handed_graphs[name]
     n = lane_nodes(g)
     N = n.num_nodes
     for e in (*n.pre, *n.suc, n.left, n.right):
@@ -127,8 +122,8 @@ def test_every_adjacency_resolves_and_successors_start_where_nodes_end(graphs, n
 
 @pytest.mark.realdata
 @pytest.mark.parametrize("name", NETS)
-def test_dilated_adjacency_is_the_power_of_the_one_hop_adjacency(graphs, name):
-    n = lane_nodes(graphs[name])
+def test_dilated_adjacency_is_the_power_of_the_one_hop_adjacency(handed_graphs, name):
+    n = lane_nodes(handed_graphs[name])
     for k in range(1, n.num_scales):
         prev = pairs(n.suc[k - 1])
         assert pairs(n.suc[k]) == compose(prev, prev), k
@@ -167,8 +162,8 @@ def reference_neighbours(g, n, side: np.ndarray) -> set[tuple[int, int]]:
 
 @pytest.mark.realdata
 @pytest.mark.parametrize("name", NETS)
-def test_left_and_right_neighbours_agree_with_geometry(graphs, name):
-    g = graphs[name]
+def test_left_and_right_neighbours_agree_with_geometry(handed_graphs, name):
+    g = handed_graphs[name]
     n = lane_nodes(g)
     for e, side, sign in ((n.left, g.left, 1.0), (n.right, g.right, -1.0)):
         u, v = e
@@ -209,8 +204,8 @@ def test_dilations_through_a_hand_built_junction():
 
 @pytest.mark.realdata
 @pytest.mark.parametrize("name", NETS)
-def test_crop_remaps_every_adjacency_consistently(graphs, name):
-    n = lane_nodes(graphs[name])
+def test_crop_remaps_every_adjacency_consistently(handed_graphs, name):
+    n = lane_nodes(handed_graphs[name])
     rng = np.random.default_rng(11)
     scene = n.ctrs[rng.integers(n.num_nodes, size=5)] + rng.normal(0, 30, (5, 2))
     for points in (n.ctrs[rng.integers(n.num_nodes)], scene):
@@ -229,8 +224,8 @@ def test_crop_remaps_every_adjacency_consistently(graphs, name):
 
 
 @pytest.mark.realdata
-def test_collate_offsets_every_adjacency_across_the_batch(graphs):
-    b0, c0 = lane_nodes(graphs["beijing"]), lane_nodes(graphs["chandni_chowk"])
+def test_collate_offsets_every_adjacency_across_the_batch(handed_graphs):
+    b0, c0 = lane_nodes(handed_graphs["beijing"]), lane_nodes(handed_graphs["chandni_chowk"])
     scenes = [crop_lane_nodes(b0, b0.ctrs[100], 100.0), crop_lane_nodes(c0, c0.ctrs[7], 80.0),
               crop_lane_nodes(b0, b0.ctrs[5000], 60.0)]
     batch = collate_lane_nodes(scenes)
@@ -252,7 +247,7 @@ def test_collate_offsets_every_adjacency_across_the_batch(graphs):
     moved = batch.to("cpu")
     assert moved.suc[3].shape == batch.suc[3].shape and moved.left.dtype == batch.left.dtype
     with pytest.raises(ValueError):
-        collate_lane_nodes([scenes[0], lane_nodes(graphs["beijing"], num_scales=2)])
+        collate_lane_nodes([scenes[0], lane_nodes(handed_graphs["beijing"], num_scales=2)])
 
 
 def test_cache_builds_once_per_graph_and_parameters():

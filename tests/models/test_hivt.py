@@ -14,6 +14,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
+from tests.models.test_train_evaluate import one_thread  # noqa: F401  (autouse fixture: one torch thread)
 from wm_bench.conf import CONF_DIR
 from wm_bench.data.dataset import MemorySource
 from wm_bench.data.lane_vectors import SceneLanesBatch
@@ -30,13 +31,6 @@ GRAPH = toy_lane_graph()
 PUBLISHED = {64: 662_000, 128: 2_529_000}  # the paper's HiVT-64 / HiVT-128 (spec/predictors.md 3.7)
 OFFICIAL = {64: 653_369, 128: 2_559_993}  # the official code's modules, counted (spec/predictors.md 3.7, 8)
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def model_config(name: str, *overrides: str) -> dict:

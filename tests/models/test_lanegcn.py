@@ -20,6 +20,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from tests.models._store import write_store
+from tests.models.test_train_evaluate import one_thread  # noqa: F401  (autouse fixture: one torch thread)
 from wm_bench.conf import CONF_DIR
 from wm_bench.data.lane_nodes import LaneNodes, collate_lane_nodes, crop_lane_nodes, lane_nodes
 from wm_bench.data.maps.builtin import four_way
@@ -39,13 +40,6 @@ from wm_bench.models.training import train
 DT, T_OBS, T_FUT = 0.1, 20, 30
 STEPS = 120  # of the tiny overfit
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")
