@@ -148,6 +148,7 @@ def main() -> None:
     from _machine import machine
 
     import wm_bench
+    from wm_bench.data.parquet_io import write_bytes_atomic
     from wm_bench.data.store import ScenarioStore
     from wm_bench.metrics.ego_behaviour_summary import bootstrap_differences, ego_behaviour_accumulate
 
@@ -188,10 +189,7 @@ def main() -> None:
               "markdown": {"overall": table, "per_map": maps, "note": note},
               "wm_bench": str(Path(wm_bench.__file__).parent), "machine": machine(numpy=np.__version__)}
     out = args.out
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(json.dumps(result, indent=1, allow_nan=False) + "\n")
-    tmp.replace(out)
+    write_bytes_atomic(out, (json.dumps(result, indent=1, allow_nan=False) + "\n").encode())
     print(f"\nwritten: {out}")
 
 

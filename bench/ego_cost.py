@@ -33,25 +33,16 @@ TARGET_RATIO = 10.0
 RELEASE_TREES = {"depth": 6.09, "trials": 20.4, "expanded": 43.2, "nodes": 111.3}  # gamma_1threads, protocol 7.3
 
 
-def load(preset: str, episodes: int, extra: list[str] = ()):
-    from hydra import compose, initialize_config_dir
-    from omegaconf import OmegaConf
-
-    from wm_bench.closedloop.collection.generate import GenerateConfig
-    from wm_bench.conf import CONF_DIR
-
-    with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):
-        cfg = compose("generate", overrides=[f"data={preset}", f"data.num_episodes={episodes}",
-                                             f"data.episodes_per_shard={episodes}", *extra])
-    return GenerateConfig.from_dict(OmegaConf.to_container(cfg.data, resolve=True))
-
-
 def measure(cfg, root: Path) -> dict:
-    """CPU and wall seconds of generating `cfg` in this process into `root`."""
-    from wm_bench.closedloop.collection.generate import generate
-    from wm_bench.data.store import ScenarioStore
+    """CPU and wall seconds of generating `cfg` in this process into `root` (its maps parsed and
+    written first, untimed: a fixed cost of any run, which `generate` then finds in the store)."""
+    from wm_bench.closedloop.collection.generate import generate, load_map
+    from wm_bench.data.store import ScenarioStore, StoreWriter
     from wm_bench.exec import make_executor
 
+    writer = StoreWriter(root)
+    for name in cfg.maps:
+        writer.write_map(load_map(name, cfg.map_dirs))
     c0, w0 = time.process_time(), time.perf_counter()
     with make_executor("local", 0) as ex:
         generate(cfg, root, ex, progress=False)
@@ -107,10 +98,15 @@ def main() -> None:
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from _machine import machine
+    from generate import load_preset
 
     import wm_bench
 
-    cfgs = {"gamma": load(args.gamma, args.episodes), "despot": load(args.despot, args.episodes, args.despot_set)}
+    def load(preset: str, extra: list[str] = ()):
+        return load_preset(preset, [f"data.num_episodes={args.episodes}", f"data.episodes_per_shard={args.episodes}",
+                                    *extra])
+
+    cfgs = {"gamma": load(args.gamma), "despot": load(args.despot, args.despot_set)}
     pairs = []
     with tempfile.TemporaryDirectory(prefix="bench_ego_cost") as tmp:
         for key, cfg in cfgs.items():
