@@ -131,7 +131,15 @@ def batch_to_prediction(traj: torch.Tensor | np.ndarray, prob: torch.Tensor | np
     """
     traj = traj.detach().cpu().numpy() if isinstance(traj, torch.Tensor) else np.asarray(traj)
     prob = prob.detach().cpu().numpy() if isinstance(prob, torch.Tensor) else np.asarray(prob)
-    W = batch.world_from_agent.numpy()
+    return world_prediction(traj, prob, batch.world_from_agent.numpy(), index, obs)
+
+
+def world_prediction(traj: np.ndarray, prob: np.ndarray, world_from_row: np.ndarray, index: np.ndarray,
+                     obs: Observation) -> Prediction:
+    """Per-row outputs traj [B, K, T_fut, 2] / prob [B, K] in each row's own frame, world_from_row
+    [B, 3, 3], index [B, 2] (scene, row) -> the sorted world-frame `Prediction` of `obs`; rows not
+    in `index` get zeros with uniform probabilities."""
+    W = world_from_row
     world = np.einsum("bij,bktj->bkti", W[:, :2, :2], traj.astype(np.float64)) + W[:, None, None, :2, 2]
     S, N = obs.agent_mask.shape
     B, K, F = traj.shape[:3]

@@ -27,7 +27,7 @@ import torch
 
 from wm_bench.data.scene_batch import SceneGraphBatch, SceneGraphConfig, collate_scene_graphs, scene_graph_item
 from wm_bench.data.types import Category
-from wm_bench.models.adapt import _window, model_device, torch_generator
+from wm_bench.models.adapt import _window, model_device, torch_generator, world_prediction
 from wm_bench.models.protocol import Observation, Prediction, check_compatible, sort_modes
 
 
@@ -74,23 +74,15 @@ def observation_scene_graphs(obs: Observation, config: SceneGraphConfig = SceneG
 
 
 def scene_graph_to_prediction(traj: torch.Tensor | np.ndarray, prob: torch.Tensor | np.ndarray,
-                              batch: SceneGraphBatch | None, index: np.ndarray, obs: Observation,
-                              num_modes: int | None = None) -> Prediction:
+                              batch: SceneGraphBatch | None, index: np.ndarray, obs: Observation) -> Prediction:
     """Scene-frame outputs traj [A, K, F, 2] / prob [A, K] -> a sorted world-frame `Prediction`
-    [S, N, K, F, 2]; rows without a prediction get zeros with uniform probabilities."""
+    [S, N, K, F, 2] (`adapt.world_prediction`, each row through its scene's `world_from_scene`);
+    rows without a prediction get zeros with uniform probabilities."""
     traj = traj.detach().float().cpu().numpy() if isinstance(traj, torch.Tensor) else np.asarray(traj)
     prob = prob.detach().double().cpu().numpy() if isinstance(prob, torch.Tensor) else np.asarray(prob)
-    S, N = obs.agent_mask.shape
-    K = traj.shape[1] if traj.ndim == 4 else int(num_modes or 1)
-    F = traj.shape[2] if traj.ndim == 4 else obs.fut_len
-    out = np.zeros((S, N, K, F, 2))
-    p = np.zeros((S, N, K))
-    if batch is not None and index.shape[0]:
-        W = batch.world_from_scene.numpy()[batch.agent_batch.numpy()]  # [A, 3, 3]
-        world = np.einsum("aij,aktj->akti", W[:, :2, :2], traj.astype(np.float64)) + W[:, None, None, :2, 2]
-        out[index[:, 0], index[:, 1]] = world
-        p[index[:, 0], index[:, 1]] = prob
-    return sort_modes(out, p)
+    W = (np.zeros((0, 3, 3)) if batch is None
+         else batch.world_from_scene.numpy()[batch.agent_batch.numpy()])  # [A, 3, 3]
+    return world_prediction(traj, prob, W, index, obs)
 
 
 def predict_via_scene_graph(model: Any, obs: Observation, config: SceneGraphConfig | None = None) -> Prediction:
