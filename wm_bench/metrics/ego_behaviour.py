@@ -221,12 +221,29 @@ def corridor_gaps(scenario: Scenario, half_width: float = 2.0, max_range: float 
         gap [T] float64 metres (NaN at frames without a lead or without the ego); lead [T] int64
         track row of the lead (-1 where none). See the module doc for the corridor and the gap.
     """
-    T = scenario.num_frames
+    return nearest_per_frame(*corridor_candidates(scenario, half_width, max_range, types), scenario.num_frames)
+
+
+def nearest_per_frame(a: np.ndarray, t: np.ndarray, g: np.ndarray, T: int) -> tuple[np.ndarray, np.ndarray]:
+    """(gap [T], lead [T]) from `corridor_candidates` (or a subset of them, in their order): each
+    frame's first candidate, NaN / -1 at frames without one."""
     gap = np.full(T, np.nan)
     lead = np.full(T, -1, np.int64)
+    first = np.concatenate([[True], t[1:] != t[:-1]]) if t.size else np.zeros(0, bool)
+    gap[t[first]] = g[first]
+    lead[t[first]] = a[first]
+    return gap, lead
+
+
+def corridor_candidates(scenario: Scenario, half_width: float = 2.0, max_range: float = 50.0,
+                        types: tuple[int, ...] = ROAD_USER_TYPES) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every (track row a, frame t, gap g) of a road user of `types` ahead in the ego's corridor
+    within `max_range`, [C] each, sorted by frame, then gap, then row (so a frame's first is its
+    lead, as `corridor_gaps` reports it)."""
+    none = np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
     e = scenario.ego_index
     if e is None:
-        return gap, lead
+        return none
     length, width = track_extents(scenario)
     heading = np.where(np.isfinite(scenario.heading), scenario.heading, np.arctan2(scenario.vy, scenario.vx))
     others = np.flatnonzero(np.isin(scenario.object_type, types) & (scenario.category != Category.EGO))
@@ -237,7 +254,7 @@ def corridor_gaps(scenario: Scenario, half_width: float = 2.0, max_range: float 
     box_ok = np.isfinite(length[a, t]) & np.isfinite(width[a, t])
     a, t, h_o = a[box_ok], t[box_ok], h_o[box_ok]
     if not a.size:
-        return gap, lead
+        return none
     corners = box_corners(np.stack([scenario.x[a, t], scenario.y[a, t]], -1), h_o, length[a, t], width[a, t])
     c, s = np.cos(heading[e, t]), np.sin(heading[e, t])
     rx = corners[..., 0] - scenario.x[e, t][:, None]
@@ -255,11 +272,7 @@ def corridor_gaps(scenario: Scenario, half_width: float = 2.0, max_range: float 
     ahead = (g >= 0) & (g <= max_range)  # inf (misses the band) fails the range
     a, t, g = a[ahead], t[ahead], g[ahead]
     order = np.lexsort((a, g, t))  # per frame nearest first, ties by row
-    a, t, g = a[order], t[order], g[order]
-    first = np.concatenate([[True], t[1:] != t[:-1]]) if t.size else np.zeros(0, bool)
-    gap[t[first]] = g[first]
-    lead[t[first]] = a[first]
-    return gap, lead
+    return a[order], t[order], g[order]
 
 
 def time_headway(gap: np.ndarray, speed: np.ndarray, min_speed: float = 0.5) -> np.ndarray:
@@ -385,9 +398,11 @@ def ego_scenario_stats(scenario: Scenario, graph: LaneGraph | None, params: EgoP
         lanes = ego_lanes(graph, xy, heading, p.max_heading_diff, p.lane_slack)
         _, side = lane_change_events(graph, lanes, p.min_lane_frames)
         lane_frames, left, right = int((lanes != NO_LANE).sum()), int((side > 0).sum()), int((side < 0).sum())
-    gap_all, _ = corridor_gaps(scenario, p.corridor_half_width, p.max_range)
-    gap = gap_all[f]
-    vgap = corridor_gaps(scenario, p.corridor_half_width, p.max_range, types=DRIVING_TYPES)[0][f]
+    # One corridor pass for both gaps: the vehicles are a subset of the road users.
+    ca, ct, cg = corridor_candidates(scenario, p.corridor_half_width, p.max_range)
+    gap = nearest_per_frame(ca, ct, cg, scenario.num_frames)[0][f]
+    veh = np.isin(scenario.object_type[ca], DRIVING_TYPES)
+    vgap = nearest_per_frame(ca[veh], ct[veh], cg[veh], scenario.num_frames)[0][f]
     eligible = (scenario.valid.any(axis=1) & np.isin(scenario.object_type, ROAD_USER_TYPES)
                 & (scenario.category != Category.EGO))
     # One pass over the pairs with the ego in: the pairs without it are exactly `exo_collisions`'.
