@@ -186,18 +186,16 @@ class AgentDataset(_ScenarioDataset):
             scenario_id=self.scenario_ids[si], track_id=str(track_ids[j]), dt=self.frame_dt[si])
 
 
-class SceneDataset(_ScenarioDataset):
-    """Scene-centric samples, one per scenario whose centre track (`center`: "ego" or "focal", else
-    the other, else the first present) exists at the last observed frame; items are `SceneItem`."""
+class _PerScenarioDataset(_ScenarioDataset):
+    """One sample per scenario with a track present at the last observed frame (the scene-centric
+    datasets: `SceneDataset`, `wm_bench.data.scene_dataset.SceneGraphDataset`); a subclass calls
+    `_keep_present_scenarios` at the end of its `__init__` and defines `_extract(si)`."""
 
-    def __init__(self, source: ScenarioSource, split: str | None = "train", center: str = "ego",
-                 obs_len: int | None = None, fut_len: int | None = None, radius: float = 50.0,
-                 cache_size: int = 32, **config: Any) -> None:
-        super().__init__(source, split, SampleConfig(radius=radius, **config), obs_len, fut_len, cache_size)
-        self.center = center
+    def _keep_present_scenarios(self) -> None:
+        """`sample_scenario` [M] int32: the scenarios kept (each read once, its time base scanned)."""
         keep = []
         for si, sid in enumerate(self.scenario_ids):
-            s = source.load(sid)
+            s = self.source.load(sid)
             self._scan(s)
             hist, _ = windows(s, self.obs_len, self.fut_len)
             if history_mask(s, hist, self.config.observed_only)[:, -1].any():
@@ -206,6 +204,23 @@ class SceneDataset(_ScenarioDataset):
 
     def __len__(self) -> int:
         return int(self.sample_scenario.shape[0])
+
+    def __getitem__(self, i: int) -> Any:
+        """The sample of the i-th kept scenario; its arrays are the cache's (copy before writing)."""
+        si = int(self.sample_scenario[_check_index(i, len(self))])
+        return self._cache.get_or(si, lambda: self._extract(si))
+
+
+class SceneDataset(_PerScenarioDataset):
+    """Scene-centric samples, one per scenario whose centre track (`center`: "ego" or "focal", else
+    the other, else the first present) exists at the last observed frame; items are `SceneItem`."""
+
+    def __init__(self, source: ScenarioSource, split: str | None = "train", center: str = "ego",
+                 obs_len: int | None = None, fut_len: int | None = None, radius: float = 50.0,
+                 cache_size: int = 32, **config: Any) -> None:
+        super().__init__(source, split, SampleConfig(radius=radius, **config), obs_len, fut_len, cache_size)
+        self.center = center
+        self._keep_present_scenarios()
 
     def _extract(self, si: int) -> SceneItem:
         s = self.source.load(self.scenario_ids[si])
@@ -216,10 +231,6 @@ class SceneDataset(_ScenarioDataset):
             agent_type=sm.agent_type, category=sm.category, agent_rows=sm.rows, world_from_scene=sm.world_from_scene,
             scenario_index=si, scenario_id=s.scenario_id, track_ids=tuple(s.track_ids[sm.rows].tolist()),
             dt=float(s.frame_dt))
-
-    def __getitem__(self, i: int) -> SceneItem:
-        si = int(self.sample_scenario[_check_index(i, len(self))])
-        return self._cache.get_or(si, lambda: self._extract(si))
 
 
 class ScenarioGroupedSampler(Sampler[int]):

@@ -10,14 +10,12 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
-from wm_bench.data.dataset import ScenarioSource, _check_index, _ScenarioDataset
-from wm_bench.data.samples import MODES, history_mask, windows
+from wm_bench.data.dataset import ScenarioSource, _PerScenarioDataset
+from wm_bench.data.samples import MODES
 from wm_bench.data.scene_batch import SceneGraphConfig, SceneGraphItem, extract_scene_graph
 
 
-class SceneGraphDataset(_ScenarioDataset):
+class SceneGraphDataset(_PerScenarioDataset):
     """Scene-graph samples of one split.
 
     Args:
@@ -36,24 +34,9 @@ class SceneGraphDataset(_ScenarioDataset):
         cfg = SceneGraphConfig(**config)
         super().__init__(source, split, cfg, obs_len, fut_len, cache_size)  # type: ignore[arg-type]
         self.mode = mode
-        keep = []
-        for si, sid in enumerate(self.scenario_ids):
-            s = source.load(sid)
-            self._scan(s)
-            hist, _ = windows(s, self.obs_len, self.fut_len)
-            if history_mask(s, hist, cfg.observed_only)[:, -1].any():
-                keep.append(si)
-        self.sample_scenario = np.asarray(keep, dtype=np.int32)
-
-    def __len__(self) -> int:
-        return int(self.sample_scenario.shape[0])
+        self._keep_present_scenarios()
 
     def _extract(self, si: int) -> SceneGraphItem:
         s = self.source.load(self.scenario_ids[si])
         return extract_scene_graph(s, self.source.map(s.map_id), self.config, self.mode, self.obs_len,  # type: ignore[arg-type]
                                    self.fut_len, scenario_index=si)
-
-    def __getitem__(self, i: int) -> SceneGraphItem:
-        """The sample of the i-th kept scenario; its arrays are the cache's (copy before writing)."""
-        si = int(self.sample_scenario[_check_index(i, len(self))])
-        return self._cache.get_or(si, lambda: self._extract(si))
