@@ -44,7 +44,8 @@ import numpy as np
 from scipy import sparse
 from scipy.spatial import cKDTree
 
-from wm_bench.data.lane_vectors import LANE_SPACING, LaneVectors, TurnDirection, lane_vectors
+from wm_bench.data.lane_vectors import LANE_SPACING, LaneVectors, TurnDirection, lane_vectors, wrap_angle
+from wm_bench.data.maps.csr import csr_rows
 from wm_bench.data.maps.lane_graph import NO_LANE, LaneGraph
 
 if TYPE_CHECKING:
@@ -144,21 +145,13 @@ def dilate(edges: np.ndarray, num_nodes: int, num_scales: int = NUM_SCALES) -> t
     return tuple(out)
 
 
-def _csr_rows(offsets: np.ndarray, values: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The CSR entries of `rows` [R], flattened: (position in `rows` [K], value [K])."""
-    cnt = offsets[rows + 1] - offsets[rows]
-    which = np.repeat(np.arange(rows.shape[0]), cnt)
-    pos = offsets[rows][which] + np.arange(which.shape[0]) - (np.cumsum(cnt) - cnt)[which]
-    return which, values[pos].astype(np.int64)
-
-
 def _beside_lanes(graph: LaneGraph, side: np.ndarray) -> np.ndarray:
     """Sorted keys ``i * L + j`` [K] of the lanes j beside lane i: `side[i]` and its pred/successors."""
     L = graph.num_lanes
     i = np.flatnonzero(side != NO_LANE)
     j = side[i].astype(np.int64)
-    wp, p = _csr_rows(graph.predecessor_offsets, graph.predecessors, j)
-    ws, s = _csr_rows(graph.successor_offsets, graph.successors, j)
+    wp, p = csr_rows(graph.predecessor_offsets, graph.predecessors, j)
+    ws, s = csr_rows(graph.successor_offsets, graph.successors, j)
     return np.unique(np.concatenate([i * L + j, i[wp] * L + p, i[ws] * L + s]))
 
 
@@ -187,7 +180,7 @@ def neighbour_edges(ctrs: np.ndarray, feats: np.ndarray, lane: np.ndarray, graph
     first[1:] = u[1:] != u[:-1]
     u, v, d = u[first], v[first], d[first]
     h = np.arctan2(feats[:, 1], feats[:, 0])
-    dt = np.abs((h[u] - h[v] + np.pi) % (2.0 * np.pi) - np.pi)
+    dt = np.abs(wrap_angle(h[u] - h[v]))
     keep = (d < cross_dist) & (dt < cross_angle)
     return np.stack([u[keep], v[keep]])
 

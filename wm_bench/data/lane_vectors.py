@@ -284,7 +284,7 @@ HIVT_RADIUS = 50.0
 _VECTORS: weakref.WeakKeyDictionary[LaneGraph, dict[tuple, LaneVectors]] = weakref.WeakKeyDictionary()
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
+def wrap_angle(a: np.ndarray) -> np.ndarray:
     """Angles [...] wrapped to [-pi, pi)."""
     return (a + np.pi) % (2.0 * np.pi) - np.pi
 
@@ -320,7 +320,7 @@ def lane_turn_angles(graph: LaneGraph) -> np.ndarray:
     j = np.flatnonzero(keep)
     lane, h = lane[j], np.arctan2(d[j, 1], d[j, 0])
     same = lane[1:] == lane[:-1]
-    corners = np.bincount(lane[1:][same], _wrap(h[1:] - h[:-1])[same], minlength=L)
+    corners = np.bincount(lane[1:][same], wrap_angle(h[1:] - h[:-1])[same], minlength=L)
     count = np.bincount(lane, minlength=L)
     first = np.minimum(np.searchsorted(lane, np.arange(L)), max(len(h) - 1, 0))
     last = np.minimum(first + count - 1, max(len(h) - 1, 0))
@@ -330,7 +330,7 @@ def lane_turn_angles(graph: LaneGraph) -> np.ndarray:
     succ_of = np.repeat(np.arange(L), np.diff(graph.successor_offsets))
     h_in = _circular_mean(L, pred_of, h_last[graph.predecessors], h_first)
     h_out = _circular_mean(L, succ_of, h_first[graph.successors], h_last)
-    return _wrap(h_first - h_in) + corners + _wrap(h_out - h_last)
+    return wrap_angle(h_first - h_in) + corners + wrap_angle(h_out - h_last)
 
 
 def turn_directions(graph: LaneGraph, threshold_deg: float = TURN_THRESHOLD_DEG,

@@ -51,7 +51,7 @@ import numpy as np
 from wm_bench.data.lane_nodes import (NUM_SCALES, LaneNodes, LaneNodesBatch, collate_lane_nodes, crop_lane_nodes,
                                       lane_nodes)
 from wm_bench.data.lane_vectors import (HIVT_RADIUS, LANE_SPACING, SceneLanes, SceneLanesBatch, collate_scene_lanes,
-                                        lane_vectors, scene_lane_vectors)
+                                        lane_vectors, scene_lane_vectors, wrap_angle)
 from wm_bench.data.maps.lane_graph import LaneGraph
 from wm_bench.data.samples import MODES, agent_poses, history_mask, scene_center, windows, world_from_agent
 from wm_bench.data.scenario import Scenario
@@ -148,10 +148,6 @@ def _to_frame(p: np.ndarray, pose: np.ndarray, translate: bool = True) -> np.nda
     return np.stack([c * x + s * y, c * y - s * x], axis=-1)
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
-
-
 def select_agents(has_history: np.ndarray, last_pos: np.ndarray, center: int, max_agents: int | None) -> np.ndarray:
     """[A'] int64 rows that are agents: those with history, at most `max_agents` (the centre and the
     nearest others by `last_pos` [A, 2]; ties keep row order), in row order."""
@@ -216,7 +212,7 @@ def scene_graph_item(pos: np.ndarray, mask: np.ndarray, heading: np.ndarray, obj
     positions = np.where(m[..., None], _to_frame(np.where(m[..., None], pos[rows], 0.0), origin), 0.0)
     pose = np.empty((A, 3))
     pose[:, :2] = _to_frame(poses_all[rows, :2], origin)
-    pose[:, 2] = _wrap(poses_all[rows, 2] - origin[2])
+    pose[:, 2] = wrap_angle(poses_all[rows, 2] - origin[2])
     present = m[:, -1]
     cat = np.asarray(category)[rows]
     target = present & (m.sum(axis=1) >= config.min_history)

@@ -60,6 +60,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wm_bench.data.maps.csr import csr_rows
 from wm_bench.data.maps.lane_graph import NO_LANE, LaneGraph
 from wm_bench.data.maps.queries import nearest_lanes
 from wm_bench.data.scenario import Scenario
@@ -164,16 +165,6 @@ def _lane_runs(lanes: np.ndarray, min_frames: int) -> tuple[np.ndarray, np.ndarr
     return np.asarray(run_lane, np.int32), np.asarray(run_start, np.int64)
 
 
-def _csr_rows(offsets: np.ndarray, values: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Entries of CSR rows `rows` [K]: (owner [M] index into rows, value [M])."""
-    rows = np.asarray(rows, dtype=np.int64)
-    lo, hi = offsets[rows], offsets[rows + 1]
-    n = hi - lo
-    owner = np.repeat(np.arange(rows.size), n)
-    pos = np.repeat(lo - np.concatenate([[0], np.cumsum(n)[:-1]]), n) + np.arange(int(n.sum()))
-    return owner, values[pos]
-
-
 def neighbour_side(graph: LaneGraph, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """[K] int8: +1 when lane b [K] is on the left of lane a [K], -1 on the right, 0 otherwise.
 
@@ -184,7 +175,7 @@ def neighbour_side(graph: LaneGraph, a: np.ndarray, b: np.ndarray) -> np.ndarray
     out = np.zeros(a.size, np.int8)
     if not a.size:
         return out
-    owner, succ = _csr_rows(graph.successor_offsets, graph.successors, a)
+    owner, succ = csr_rows(graph.successor_offsets, graph.successors, a)
     for side, nb in ((1, graph.left), (-1, graph.right)):
         hit = nb[a] == b
         # a neighbour of one of a's successors
@@ -192,7 +183,7 @@ def neighbour_side(graph: LaneGraph, a: np.ndarray, b: np.ndarray) -> np.ndarray
         # a successor of a's neighbour
         has = nb[a] != NO_LANE
         rows = np.flatnonzero(has)
-        o2, s2 = _csr_rows(graph.successor_offsets, graph.successors, nb[a[rows]])
+        o2, s2 = csr_rows(graph.successor_offsets, graph.successors, nb[a[rows]])
         hit[rows] |= np.bincount(o2, weights=s2 == b[rows][o2], minlength=rows.size) > 0
         out[(out == 0) & hit] = side
     return out

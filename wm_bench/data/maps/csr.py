@@ -46,6 +46,15 @@ def adjacency_csr(num_nodes: int, src: np.ndarray, dst: np.ndarray) -> tuple[np.
     return offsets, pairs[:, 1].astype(np.int32)
 
 
+def csr_rows(offsets: np.ndarray, values: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The entries of CSR rows `rows` [R], flattened: (position in `rows` [K] int64, value [K] int64)
+    (e.g. the successors of many lanes at once: ``csr_rows(g.successor_offsets, g.successors, lanes)``)."""
+    cnt = offsets[rows + 1] - offsets[rows]
+    which = np.repeat(np.arange(rows.shape[0]), cnt)
+    pos = offsets[rows][which] + np.arange(which.shape[0]) - (np.cumsum(cnt) - cnt)[which]
+    return which, values[pos].astype(np.int64)
+
+
 def dedupe_points(points: np.ndarray, tol: float = 1e-9) -> np.ndarray:
     """[n, 2] -> [m, 2] without consecutive duplicates; a degenerate (zero-length) lane keeps its ends."""
     if len(points) < 2:
