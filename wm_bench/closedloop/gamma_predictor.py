@@ -78,25 +78,29 @@ class GammaPredictor:
         ones = np.ones((1, xy.shape[1]), np.bool_)
         return self._simulate(xy, valid, ones, velocity, heading, object_type[None], length[None], width[None], steps)
 
+    def kernel_constants(self) -> tuple:
+        """Everything `simulate_scenes` takes after the scenes' arrays and before `out`: the kind tables
+        and the GAMMA settings (a numba caller, e.g. the fused DESPOT search, passes them through)."""
+        p, f = self.params, self.params.flags
+        return (_KIND, _DEFAULT_LENGTH, _DEFAULT_WIDTH, float(self.frame_dt), *self._kind_tables, self._box,
+                float(p.max_sideward_speed), self.frame_dt / self.substeps, self.substeps, f.polygon, f.kinematics,
+                f.responsibility, f.attention, f.attention_to_box, f.hard_cone)
+
     def _simulate(self, xy, valid, mask, velocity, heading, object_type, length, width, steps: int) -> np.ndarray:
         """[S, N, steps, 2] of scenes [S, N, T]; mask, object_type, length, width [S or 1, N].
 
         One numba call for all scenes: a DESPOT search asks for K scenes per expanded node, tens of
         thousands of times an episode, so nothing here may cost Python time per scene or per agent."""
-        p, f = self.params, self.params.flags
         out = np.zeros((xy.shape[0], xy.shape[1], int(steps), 2))
         c = np.ascontiguousarray
-        _simulate_scenes(c(xy, dtype=np.float64), c(valid, dtype=np.bool_), c(mask, dtype=np.bool_),
-                         c(velocity, dtype=np.float64), c(heading, dtype=np.float64), c(object_type, dtype=np.int64),
-                         c(length, dtype=np.float64), c(width, dtype=np.float64), _KIND, _DEFAULT_LENGTH,
-                         _DEFAULT_WIDTH, float(self.frame_dt), *self._kind_tables, self._box,
-                         float(p.max_sideward_speed), self.frame_dt / self.substeps, self.substeps, f.polygon,
-                         f.kinematics, f.responsibility, f.attention, f.attention_to_box, f.hard_cone, out)
+        simulate_scenes(c(xy, dtype=np.float64), c(valid, dtype=np.bool_), c(mask, dtype=np.bool_),
+                        c(velocity, dtype=np.float64), c(heading, dtype=np.float64), c(object_type, dtype=np.int64),
+                        c(length, dtype=np.float64), c(width, dtype=np.float64), *self.kernel_constants(), out)
         return out
 
 
 @njit(cache=True)
-def _simulate_scenes(xy, valid, mask, velocity, heading, object_type, length, width, kind_of, default_length,
+def simulate_scenes(xy, valid, mask, velocity, heading, object_type, length, width, kind_of, default_length,
                      default_width, frame_dt, k_radius, k_max_speed, k_ndist, k_maxn, k_tau, k_r_front, k_r_rear,
                      k_rdec, k_track, k_cone, box, max_side, dt, substeps, polygon, kinematics, responsibility,
                      attention, to_box, hard_cone, out) -> None:

@@ -24,6 +24,9 @@ rollout_exo: predictor      # predictor: default-policy rollouts call the predic
                             # hold_prediction: they follow the trajectory predicted at the expanded node
 kernel: auto                # auto: use the predictor's numba rollout kernel when it has one (CV, CA) and
                             # exo_mode=top | on: require it | off: always the Predictor protocol
+fused: auto                 # auto: the whole search in one numba call (despot/fused.py, the same numbers)
+                            # where it applies: model=gamma, hold_prediction, exo_mode=top, first_point,
+                            # the virtual clock | on: require it | off: always the Python search
 
 # Actions and ego model (ACC_SPEED, VEL_MAX, NOISE_ROBVEL; WorldSimulator::UpdateCmds)
 acc: 3.0                    # m/s^2: actions {0, +acc, -acc}, steering by pure pursuit toward the path

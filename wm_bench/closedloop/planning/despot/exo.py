@@ -46,7 +46,7 @@ class ExoPredictor:
         self.seconds = 0.0
         rows = getattr(predictor, "predict_rows", None)
         self.rows = rows if callable(rows) and getattr(predictor, "num_modes", None) == 1 else None
-        self._row_info = (np.ascontiguousarray(object_type, dtype=np.int64), np.ascontiguousarray(length, dtype=float),
+        self.row_info = (np.ascontiguousarray(object_type, dtype=np.int64), np.ascontiguousarray(length, dtype=float),
                           np.ascontiguousarray(width, dtype=float))
 
     def __call__(self, xy: np.ndarray, valid: np.ndarray, heading: np.ndarray, vel: np.ndarray, steps: int,
@@ -64,7 +64,7 @@ class ExoPredictor:
             fut = out.reshape(B, R, F, 2)
         elif self.rows is not None:
             try:
-                fut = self.rows(xy, valid, heading, vel, *self._row_info, F)
+                fut = self.rows(xy, valid, heading, vel, *self.row_info, F)
             except Exception as exc:  # a broken model fails its episode, not the run
                 raise PredictorFailure("predictor_error", f"{type(exc).__name__}: {exc}") from exc
         else:

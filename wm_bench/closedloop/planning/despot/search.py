@@ -19,11 +19,14 @@ action is the root's best by lower bound; without an expanded root, the default 
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from wm_bench.closedloop.planning.base import PredictorFailure
+from wm_bench.closedloop.planning.despot import fused
 from wm_bench.closedloop.planning.despot.exo import ExoPredictor
 from wm_bench.closedloop.planning.despot.model import (NUM_ACTIONS, P_GAMMA, default_action, exo_headings, step_batch,
                                                        upper_bounds)
@@ -33,6 +36,7 @@ from wm_bench.closedloop.planning.despot.tree import (Tree, backup, bounds_along
 EXO_MODES = ("top", "sample")
 EXO_STEPS = ("first_point", "trajectory")
 ROLLOUT_EXO = ("predictor", "hold_prediction")
+FUSED = ("auto", "on", "off")
 # Why a search ended (`stats()["stop"]` is the index): the trial cap, the budget, the root's gap closed,
 # the node cap left no room for an expansion, or a trial descended to a leaf it could not expand.
 STOP_REASONS = ("max_trials", "budget", "gap", "node_cap", "no_expansion")
@@ -52,10 +56,13 @@ class SearchConfig:
     exo_mode: str = "top"
     exo_step: str = "first_point"
     rollout_exo: str = "predictor"
+    # The whole search in one numba call (`fused.py`) where it applies (GAMMA's row kernel, hold_prediction,
+    # the virtual clock): the same numbers, without Python per expansion. on: fail where it does not apply.
+    fused: str = "auto"
 
     def __post_init__(self) -> None:
         for name, value, allowed in (("exo_mode", self.exo_mode, EXO_MODES), ("exo_step", self.exo_step, EXO_STEPS),
-                                     ("rollout_exo", self.rollout_exo, ROLLOUT_EXO)):
+                                     ("rollout_exo", self.rollout_exo, ROLLOUT_EXO), ("fused", self.fused, FUSED)):
             if value not in allowed:
                 raise ValueError(f"despot {name}={value!r}: expected one of {allowed}")
         if self.num_scenarios < 1 or self.search_depth < 1:
@@ -103,6 +110,25 @@ class Search:
         self.counts = {"trials": 0, "expanded": 0, "tree_calls": 0, "rollout_calls": 0}
         self.root_traj: np.ndarray | None = None  # [K, N, F, 2] with exo_step=trajectory
         self.stop: str | None = None  # one of STOP_REASONS once `run()` returns
+        why_not = self._why_not_fused()
+        if cfg.fused == "on" and why_not:
+            raise ValueError(f"despot fused=on: {why_not}")
+        self.fused = cfg.fused != "off" and not why_not
+
+    def _why_not_fused(self) -> str:
+        """Why `fused.run_hold` cannot run this search ('' when it can)."""
+        c, exo = self.cfg, self.exo
+        if (c.rollout_exo, c.exo_step, c.exo_mode) != ("hold_prediction", "first_point", "top"):
+            return "it needs rollout_exo=hold_prediction, exo_step=first_point, exo_mode=top"
+        if exo.use_kernel or exo.rows is None or not callable(getattr(exo.predictor, "kernel_constants", None)):
+            return f"predictor {getattr(exo.predictor, 'name', exo.predictor)!r} is not GAMMA's row kernel"
+        if self.budget is not None and self.budget.cfg.clock != "virtual":
+            return "a wall-clock budget cannot be read inside numba"
+        if exo.timeout_s is not None:  # the largest call (K scenes) is the one that could time out
+            rows = self.K * (self.N + 1)
+            if exo.timeout_cost is None or float(exo.timeout_cost(rows)) > exo.timeout_s:
+                return "a predictor call could time out"
+        return ""
 
     # -- the predictor ------------------------------------------------------------------------------
     def _predict(self, nodes: np.ndarray, scen: np.ndarray, n_roll: int, roll_xy: np.ndarray, roll_h: np.ndarray,
@@ -243,6 +269,16 @@ class Search:
             fut = self._predict(np.zeros(K, np.int64), np.arange(K), 0, np.empty((K, 1, self.N + 1, 2)),
                                 np.empty((K, 1, self.N + 1)), 0, self.exo.fut_len, "tree_calls")
             self.root_traj = np.ascontiguousarray(fut[:, :self.N])
+        if self.fused:
+            self._run_fused()
+        else:
+            self._run_python()
+        if t.expanded(0):
+            return int(np.argmax(t.q_lo[0]))
+        return int(default_action(*(float(x) for x in r.ego), r.exo, r.hx, r.hy, self.p))
+
+    def _run_python(self) -> None:
+        t = self.tree
         self._root_bounds()
         cap = self.cfg.max_trials
         self.stop = None
@@ -255,9 +291,40 @@ class Search:
                 self.stop = "gap"
             else:
                 self._trial()
-        if t.expanded(0):
-            return int(np.argmax(t.q_lo[0]))
-        return int(default_action(*(float(x) for x in r.ego), r.exo, r.hx, r.hy, self.p))
+
+    def _run_fused(self) -> None:
+        """`_run_python`'s search as one `fused.run_hold` call; the budget's clock is charged the same
+        amounts in the same order, and the predictor's seconds are the whole call's (the GAMMA solves
+        cannot be timed apart inside it)."""
+        t, r, c, b = self.tree, self.root, self.cfg, self.budget
+        if b is None:
+            clock, used = np.array([fused.NO_BUDGET, 0, 0, 0, 0, 0, 0.0]), np.zeros(3, np.int64)
+        else:
+            kind = {"none": fused.BUDGET_NONE, "calls": fused.BUDGET_CALLS, "time": fused.BUDGET_TIME}[b.cfg.kind]
+            clock = np.array([kind, b.cfg.calls, b.cfg.seconds, b.profile.a, b.profile.b, b.profile.sim_step_s,
+                              b.charged], dtype=np.float64)
+            used = np.array([b.calls, b.rows, b.sim_steps], np.int64)
+        tree = (t.parent, t.depth, t.action, t.member, t.term, t.ego, t.exo, t.exo_h, t.l0, t.u0, t.lo, t.up, t.q_rho,
+                t.q_lo, t.q_up, t.child_start, t.child_n)
+        w_of_depth = np.array([self.gamma ** d / self.K for d in range(self.d_max)])
+        cfg = np.array([c.search_depth, c.max_policy_sim_len, -1 if c.max_trials is None else c.max_trials, self.K,
+                        self.N, self.exo.fut_len], np.int64)
+        counts = np.zeros(7, np.int64)
+        t0 = time.perf_counter()
+        fused.run_hold(tree, t.n, (r.hx, r.hy, r.is_ped, r.path, r.path.shape[0], self.p),
+                       (r.hist_xy, r.hist_valid, r.hist_h, r.hist_v, float(self.p[0])), self.u, w_of_depth, cfg,
+                       np.array([c.pruning_constant, c.xi, c.target_gap]), self.exo.row_info,
+                       self.exo.predictor.kernel_constants(), clock, used, counts)
+        self.exo.seconds += time.perf_counter() - t0
+        t.n = int(counts[fused.C_NODES])
+        for key, i in (("trials", fused.C_TRIALS), ("expanded", fused.C_EXPANDED), ("tree_calls", fused.C_TREE_CALLS),
+                       ("rollout_calls", fused.C_ROLLOUT_CALLS)):
+            self.counts[key] += int(counts[i])
+        if b is not None:
+            b.calls, b.rows, b.sim_steps, b.charged = int(used[0]), int(used[1]), int(used[2]), float(clock[6])
+        if counts[fused.C_NONFINITE]:
+            raise PredictorFailure("predictor_nan", f"non-finite prediction in the search at step {self.exo.step}")
+        self.stop = STOP_REASONS[int(counts[fused.C_STOP])]
 
     def _root_bounds(self) -> None:
         if self.root_traj is not None:

@@ -1,0 +1,201 @@
+"""The search of `search.py` in one numba call, for GAMMA as the world model (the release's
+data-collection planner, ``logging=despot_gamma``).
+
+A logging episode runs ~10,000 expansions; in `Search` each costs a dozen Python calls around its
+three kernels (gather the histories, solve GAMMA for the node's scenarios, step the children, bound
+them, back up, charge the clock), which was half the DESPOT ego's time. Here the trials, the
+expansions and the virtual clock's charges all run in `run_hold`, calling the same kernels in the
+same order, so the tree, the bounds, the clock and the action are the same numbers as `Search`'s
+(tests/closedloop/test_despot_fused.py compares them node for node).
+
+It covers one configuration: the predictor is GAMMA's row kernel (`GammaPredictor.kernel_constants`),
+rollouts follow the node's prediction (``rollout_exo=hold_prediction``), the exo agents step to the
+top mode's first point (``exo_mode=top``, ``exo_step=first_point``), and the budget, if any, runs on
+the virtual clock (a wall clock cannot be read inside numba) with no call able to time out.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import wm_bench.jitcache  # noqa: F401  (before any @njit: caches keyed on all numba sources)
+from numba import njit
+
+from wm_bench.closedloop.gamma_predictor import simulate_scenes
+from wm_bench.closedloop.planning.despot.model import NUM_ACTIONS
+from wm_bench.closedloop.planning.despot.tree import (backup, bounds_along, choose_child, expand_children,
+                                                      gather_history)
+
+# Budget kinds of `run_hold` (`budget.KINDS` plus no budget at all) and what it returns.
+NO_BUDGET, BUDGET_NONE, BUDGET_CALLS, BUDGET_TIME = -1, 0, 1, 2
+STOP_MAX_TRIALS, STOP_BUDGET, STOP_GAP, STOP_NODE_CAP, STOP_NO_EXPANSION = range(5)  # search.STOP_REASONS
+C_TRIALS, C_EXPANDED, C_TREE_CALLS, C_ROLLOUT_CALLS, C_NODES, C_STOP, C_NONFINITE = range(7)
+
+
+@njit(cache=True)
+def _charge_predictor(rows: int, clock: np.ndarray, used: np.ndarray) -> None:
+    """`StepBudget.charge_predictor(rows)`: clock = [kind, calls cap, seconds, a, b, sim_step_s, charged];
+    used = [calls, rows, sim_steps]."""
+    if clock[0] == NO_BUDGET:
+        return
+    used[0] += 1
+    used[1] += rows
+    clock[6] += clock[3] + clock[4] * rows
+
+
+@njit(cache=True)
+def _charge_sim(steps: int, clock: np.ndarray, used: np.ndarray) -> None:
+    if clock[0] == NO_BUDGET:
+        return
+    used[2] += steps
+    clock[6] += steps * clock[5]
+
+
+@njit(cache=True)
+def _exhausted(clock: np.ndarray, used: np.ndarray) -> bool:
+    if clock[0] == BUDGET_CALLS:
+        return used[0] >= clock[1]
+    if clock[0] == BUDGET_TIME:
+        return clock[6] >= clock[2]
+    return False
+
+
+@njit(cache=True)
+def _predict(nodes, scen, steps, parent, depth, ego, exo, exo_h, hist_xy, hist_valid, hist_h, hist_v, dt, rows, g):
+    """[B, R, F, 2] GAMMA's futures of B (node, scenario) histories, as `Search._predict` with
+    `GammaPredictor.predict_rows` (rows = (object_type, length, width) [R]; g the kernel constants)."""
+    B, R, T = nodes.size, hist_xy.shape[0], hist_xy.shape[1]
+    xy, valid = np.empty((B, R, T, 2)), np.empty((B, R, T), np.bool_)
+    h, v = np.empty((B, R, T)), np.empty((B, R, T, 2))
+    no_roll_xy, no_roll_h = np.empty((B, 1, R, 2)), np.empty((B, 1, R))
+    gather_history(nodes, scen, 0, no_roll_xy, no_roll_h, parent, depth, ego, exo, exo_h, hist_xy, hist_valid, hist_h,
+                   hist_v, dt, xy, valid, h, v)
+    out = np.zeros((B, R, steps, 2))
+    ones = np.ones((1, R), np.bool_)
+    otype, length, width = rows
+    simulate_scenes(xy, valid, ones, v, h, otype.reshape(1, R), length.reshape(1, R), width.reshape(1, R), g[0], g[1],
+                    g[2], g[3], g[4], g[5], g[6], g[7], g[8], g[9], g[10], g[11], g[12], g[13], g[14], g[15], g[16],
+                    g[17], g[18], g[19], g[20], g[21], g[22], g[23], out)
+    return out
+
+
+@njit(cache=True)
+def _all_finite(a: np.ndarray) -> bool:
+    for x in a.ravel():
+        if not np.isfinite(x):
+            return False
+    return True
+
+
+@njit(cache=True)
+def _set_bounds(first, last, paths, path_of, col0, tree, r, u, w_of_depth, cfg, clock, used) -> None:
+    """`Search._set_bounds` with the paths known ahead (one `bounds_along`, charged step by step)."""
+    parent, depth, action, member, term, ego, exo, exo_h, l0, u0, lo, up, q_rho, q_lo, q_up, child_start, child_n = tree
+    hx, hy, is_ped, path, n_path, p = r[0], r[1], r[2], r[3], r[4], r[5]
+    search_depth, max_sim = cfg[0], cfg[1]
+    d = depth[first]
+    steps = max(min(max_sim, search_depth - d), 0)
+    alive_per_step = np.zeros(max(steps, 1), np.int64)
+    u_noise = np.ascontiguousarray(u[:, d:d + max(steps, 1), 0])
+    bounds_along(first, last, paths, path_of, col0, steps, search_depth - d, u_noise, w_of_depth[d], hx, hy, is_ped,
+                 path, n_path, p, member, term, ego, exo, exo_h, l0, u0, lo, up, alive_per_step)
+    for j in range(steps):
+        if alive_per_step[j]:
+            _charge_sim(alive_per_step[j], clock, used)
+
+
+@njit(cache=True)
+def run_hold(tree, n_nodes, r, hist, u, w_of_depth, cfg, fcfg, rows, g, clock, used, counts) -> None:
+    """The root's bounds and the trials of `Search.run` until a stop condition, in place on the
+    tree's arrays (root node 0 already added). tree: the `Tree` arrays in `_set_bounds`'s order;
+    r = (hx, hy, is_ped, path, n_path, params); hist = (hist_xy, hist_valid, hist_h, hist_v, dt);
+    cfg = [search_depth, max_policy_sim_len, max_trials (-1: none), K, N, fut_len]; fcfg = [pruning, xi,
+    target_gap]; clock / used as `_charge_predictor`; counts [7] out (indices C_*)."""
+    parent, depth, action, member, term, ego, exo, exo_h, l0, u0, lo, up, q_rho, q_lo, q_up, child_start, child_n = tree
+    hx, hy, is_ped, path, n_path, p = r[0], r[1], r[2], r[3], r[4], r[5]
+    hist_xy, hist_valid, hist_h, hist_v, dt = hist
+    search_depth, max_sim, max_trials, K, N, fut_len = cfg[0], cfg[1], cfg[2], cfg[3], cfg[4], cfg[5]
+    lam, xi, target_gap = fcfg[0], fcfg[1], fcfg[2]
+    capacity, R = parent.size, N + 1
+    n = n_nodes
+    counts[:] = 0
+    stop = -1
+
+    # The root's lower bound follows the root's own prediction.
+    root_steps = max(1, min(max(min(max_sim, search_depth), 1), fut_len))  # ExoPredictor's F
+    fut = _predict(np.zeros(K, np.int64), np.arange(K), root_steps, parent, depth, ego, exo, exo_h, hist_xy,
+                   hist_valid, hist_h, hist_v, dt, rows, g)
+    if not _all_finite(fut):  # ExoPredictor raises before the call is counted or charged
+        counts[C_NONFINITE] = 1
+        counts[C_NODES] = n
+        return
+    counts[C_ROLLOUT_CALLS] += 1
+    _charge_predictor(K * R, clock, used)
+    _set_bounds(0, 1, np.ascontiguousarray(fut[:, :N]), np.arange(K), 0, tree, r, u, w_of_depth, cfg, clock, used)
+
+    live = np.empty(K, np.int64)
+    while stop < 0:
+        if max_trials >= 0 and counts[C_TRIALS] >= max_trials:
+            stop = STOP_MAX_TRIALS
+            break
+        if _exhausted(clock, used):
+            stop = STOP_BUDGET
+            break
+        if up[0] - lo[0] <= target_gap:
+            stop = STOP_GAP
+            break
+        # One trial (`Search._trial`).
+        b, progressed = 0, False
+        while depth[b] < search_depth:
+            S = 0
+            for s in range(K):
+                if member[b, s] and not term[b, s]:
+                    live[S] = s
+                    S += 1
+            if S == 0:
+                break
+            if child_start[b, 0] < 0:
+                if _exhausted(clock, used):
+                    stop = STOP_BUDGET
+                    break
+                if n + NUM_ACTIONS * S > capacity:
+                    stop = STOP_NODE_CAP
+                    break
+                # The expansion (`Search._expand`): one GAMMA solve whose first point is the step and
+                # whose rest the children's rollouts follow.
+                d = depth[b]
+                lv = live[:S].copy()
+                steps = max(1, min(1 + max(min(max_sim, search_depth - (d + 1)), 0), fut_len))
+                fut = _predict(np.full(S, b, np.int64), lv, steps, parent, depth, ego, exo, exo_h, hist_xy, hist_valid,
+                               hist_h, hist_v, dt, rows, g)
+                if not _all_finite(fut):
+                    counts[C_NONFINITE] = 1
+                    counts[C_NODES] = n
+                    return
+                counts[C_TREE_CALLS] += 1
+                _charge_predictor(S * R, clock, used)
+                paths = np.ascontiguousarray(fut[:, :N])
+                path_of = np.zeros(K, np.int64)
+                noise = np.empty(S)
+                for i in range(S):
+                    path_of[lv[i]] = i
+                    noise[i] = u[lv[i], d, 0]
+                first = n
+                n = expand_children(b, n, lv, np.ascontiguousarray(fut[:, :N, 0]), noise, w_of_depth[d], lam, hx, hy,
+                                    is_ped, path, n_path, p, parent, depth, action, member, term, ego, exo, exo_h,
+                                    child_start, child_n, q_rho)
+                _charge_sim(NUM_ACTIONS * S, clock, used)
+                _set_bounds(first, n, paths, path_of, 1, tree, r, u, w_of_depth, cfg, clock, used)
+                backup(b, parent, l0, lo, up, q_rho, q_lo, q_up, child_start, child_n)
+                counts[C_EXPANDED] += 1
+                progressed = True
+            b = choose_child(b, xi, K, member, lo, up, q_up, child_start, child_n)
+            if b < 0:
+                break
+        if b >= 0:
+            backup(b, parent, l0, lo, up, q_rho, q_lo, q_up, child_start, child_n)
+        if progressed:
+            counts[C_TRIALS] += 1
+        elif stop < 0:
+            stop = STOP_NO_EXPANSION
+    counts[C_NODES] = n
+    counts[C_STOP] = stop
