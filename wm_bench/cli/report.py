@@ -1,5 +1,6 @@
-"""Reports from runs on disk: ``wm-report closedloop RUN...`` (the comparison of closed-loop runs)
-or ``wm-report stats STORE`` (dataset statistics and plots); ``python -m wm_bench.cli.report``.
+"""Reports from runs on disk: ``wm-report study INPUT...`` (the study report, as ``python report.py``),
+``wm-report closedloop RUN...`` (the comparison of closed-loop runs) or ``wm-report stats STORE``
+(dataset statistics and plots); ``python -m wm_bench.cli.report``.
 """
 
 from __future__ import annotations
@@ -7,7 +8,7 @@ from __future__ import annotations
 import sys
 from typing import Sequence
 
-REPORTS = ("closedloop", "stats")
+REPORTS = ("study", "closedloop", "stats")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -16,7 +17,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"usage: wm-report {{{'|'.join(REPORTS)}}} ARGS... ('wm-report <report> --help' for its arguments)",
               file=sys.stderr)
         return 2
-    if args[0] == "closedloop":
+    if args[0] == "study":
+        from wm_bench.report.study import main as run
+    elif args[0] == "closedloop":
         from wm_bench.report.closedloop import main as run
     else:
         from wm_bench.report.stats import main as run

@@ -68,6 +68,7 @@ TTC_TIMES = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5)
 REFERENCE_SPEED = 6.0  # m/s, the release's efficiency_time reference
 TRACK_POINTS = 5
 P_DRIVE_METRICS = {"near_miss_rate": "lower", "avg_speed": "higher", "mean_jerk": "lower"}
+P_DRIVE_PARTS = ("safety", "efficiency", "comfort")  # one per P_DRIVE_METRICS entry, in its order
 # Fixed normalisation for `p_drive_fixed`, from the release's RVO table (protocol.md 7.2): method
 # means of near-miss 0.012-0.028, avg speed 2.5-4.0 m/s (6 m/s = its reference speed), jerk 2.6-6.9.
 FIXED_BOUNDS: dict[str, tuple[float, float]] = {"near_miss_rate": (0.0, 0.05), "avg_speed": (0.0, 6.0),
@@ -250,18 +251,24 @@ def normalise(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
     return (np.asarray(x, np.float64) - lo) / (hi - lo + _NORM_EPS)
 
 
-def p_drive(values: Mapping[str, np.ndarray], bounds: Mapping[str, tuple[float, float]],
-            clip: bool = False) -> np.ndarray:
-    """[E] P_drive per episode: mean of safety 1 - n(near_miss_rate), efficiency n(avg_speed) and
-    comfort 1 - n(mean_jerk), with n by `bounds` (``{metric: (min, max)}``); `clip` puts every n
-    into [0, 1]. `values` maps each metric of `P_DRIVE_METRICS` to [E] per-episode values."""
-    parts = []
-    for name, better in P_DRIVE_METRICS.items():
+def p_drive_parts(values: Mapping[str, np.ndarray], bounds: Mapping[str, tuple[float, float]],
+                  clip: bool = False) -> dict[str, np.ndarray]:
+    """{safety, efficiency, comfort}: [E] per episode, 1 - n(near_miss_rate), n(avg_speed) and
+    1 - n(mean_jerk), with n by `bounds` (``{metric: (min, max)}``); `clip` puts every n into
+    [0, 1]. `values` maps each metric of `P_DRIVE_METRICS` to [E] per-episode values."""
+    parts = {}
+    for (name, better), part in zip(P_DRIVE_METRICS.items(), P_DRIVE_PARTS):
         n = normalise(values[name], *bounds[name])
         if clip:
             n = np.clip(n, 0.0, 1.0)
-        parts.append(n if better == "higher" else 1.0 - n)
-    return np.mean(np.stack(parts), axis=0)
+        parts[part] = n if better == "higher" else 1.0 - n
+    return parts
+
+
+def p_drive(values: Mapping[str, np.ndarray], bounds: Mapping[str, tuple[float, float]],
+            clip: bool = False) -> np.ndarray:
+    """[E] P_drive per episode: the mean of `p_drive_parts`."""
+    return np.mean(np.stack(list(p_drive_parts(values, bounds, clip).values())), axis=0)
 
 
 def pooled_bounds(values_per_method: Mapping[str, Mapping[str, np.ndarray]],

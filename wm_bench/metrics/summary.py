@@ -12,24 +12,19 @@ is a ``ratios`` entry of `summarize`.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
+from scipy import stats
 
-_CHUNK = 1 << 20  # resampled values per block, so that n_boot x E never needs more than 8 MB
 
-
-def _bootstrap(stat: Callable[[np.ndarray], np.ndarray], size: int, n_boot: int, level: float,
-               seed: int) -> tuple[float, float]:
-    """(lo, hi): percentile interval of `stat` over `n_boot` resamples of `size` episodes; `stat`
-    maps [B, size] indices to [B] values (NaN values of a resample are dropped)."""
-    rng = np.random.default_rng(seed)
-    per = max(1, _CHUNK // size)
-    vals = np.concatenate([stat(rng.integers(0, size, (min(per, n_boot - i), size))) for i in range(0, n_boot, per)])
-    vals = vals[~np.isnan(vals)]
-    if vals.size == 0:
-        return np.nan, np.nan
-    lo, hi = np.quantile(vals, [(1.0 - level) / 2, (1.0 + level) / 2])
+def _interval(data: tuple[np.ndarray, ...], statistic, n_boot: int, level: float, seed: int) -> tuple[float, float]:
+    """(lo, hi): `scipy.stats.bootstrap`'s percentile interval of `statistic` over `n_boot`
+    resamples of the episodes (the arrays of `data` resampled together, paired)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        res = stats.bootstrap(data, statistic, paired=True, vectorized=True, n_resamples=n_boot,
+                              confidence_level=level, method="percentile", rng=np.random.default_rng(seed))
+    lo, hi = res.confidence_interval
     return float(lo), float(hi)
 
 
@@ -37,39 +32,55 @@ def bootstrap_ci(values: np.ndarray, *, n_boot: int = 2000, level: float = 0.95,
                  seed: int = 0) -> tuple[float, float, float]:
     """(mean, lo, hi) of `values` [E] (NaN dropped): the percentile bootstrap of the mean.
 
-    Deterministic for a seed. No value: three NaNs; one value x: (x, x, x). Infinite values are
-    not dropped here (the mean is then inf): `summarize` leaves them out and counts them.
+    Deterministic for a seed. No value: three NaNs; one value x, or every value x: (x, x, x).
+    Infinite values are not dropped here (the mean is then inf): `summarize` leaves them out and
+    counts them.
     """
     x = np.asarray(values, np.float64).ravel()
     x = x[~np.isnan(x)]
     if x.size == 0:
         return np.nan, np.nan, np.nan
     mean = float(x.mean())
-    if x.size == 1:
+    if x.size == 1 or np.all(x == x[0]):
         return mean, mean, mean
-    return (mean, *_bootstrap(lambda idx: x[idx].mean(axis=1), x.size, n_boot, level, seed))
+    return (mean, *_interval((x,), lambda v, axis: v.mean(axis=axis), n_boot, level, seed))
+
+
+def paired_difference_ci(a: np.ndarray, b: np.ndarray, *, n_boot: int = 2000, level: float = 0.95,
+                         seed: int = 0) -> tuple[float, float, float, int]:
+    """(mean of a - b, lo, hi, n) over the episodes where both are finite: the paired bootstrap of
+    the mean difference of two methods on their common episodes (a [E], b [E], the same episodes)."""
+    a, b = np.asarray(a, np.float64).ravel(), np.asarray(b, np.float64).ravel()
+    if a.shape != b.shape:
+        raise ValueError(f"paired values of different lengths {a.size} and {b.size}: expected the same episodes")
+    ok = np.isfinite(a) & np.isfinite(b)
+    mean, lo, hi = bootstrap_ci(a[ok] - b[ok], n_boot=n_boot, level=level, seed=seed)
+    return mean, lo, hi, int(ok.sum())
 
 
 def ratio_ci(num: np.ndarray, den: np.ndarray, *, scale: float = 1.0, n_boot: int = 2000, level: float = 0.95,
              seed: int = 0) -> tuple[float, float, float, int]:
     """(ratio, lo, hi, n): scale * sum(num) / sum(den) over the episodes where both are finite (n of
     them), with the percentile bootstrap over episodes (pairs resampled together). NaN where the
-    denominator sums to 0 (no exposure), as for no episode."""
+    denominator sums to 0 (no exposure), as for no episode; a resample without exposure makes
+    the interval NaN."""
     num, den = np.asarray(num, np.float64).ravel(), np.asarray(den, np.float64).ravel()
     ok = np.isfinite(num) & np.isfinite(den)
     num, den = num[ok], den[ok]
 
-    def ratio(n: np.ndarray, d: np.ndarray) -> np.ndarray:
+    def ratio(n: np.ndarray, d: np.ndarray, axis: int = -1) -> np.ndarray:
+        n, d = np.sum(n, axis=axis), np.sum(d, axis=axis)
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.where(d != 0, scale * n / np.where(d != 0, d, 1.0), np.nan)
 
     if num.size == 0:
         return np.nan, np.nan, np.nan, 0
-    value = float(ratio(num.sum(), den.sum()))
-    if num.size == 1:
-        return value, value, value, 1
-    lo, hi = _bootstrap(lambda idx: ratio(num[idx].sum(axis=1), den[idx].sum(axis=1)), num.size, n_boot, level,
-                        seed)
+    value = float(ratio(num, den))
+    if num.size == 1 or np.isnan(value):
+        return value, value, value, int(num.size)
+    if np.all(num == num[0]) and np.all(den == den[0]):
+        return value, value, value, int(num.size)
+    lo, hi = _interval((num, den), ratio, n_boot, level, seed)
     return value, lo, hi, int(num.size)
 
 

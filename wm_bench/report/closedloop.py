@@ -25,7 +25,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from wm_bench.data.parquet_io import write_bytes_atomic
-from wm_bench.metrics.driving import P_DRIVE_METRICS, p_drive, pooled_bounds
+from wm_bench.metrics.driving import P_DRIVE_METRICS, p_drive, p_drive_parts, pooled_bounds
 from wm_bench.metrics.summary import bootstrap_ci
 
 COLUMNS = ("p_drive", "near_miss_rate", "collision_rate", "avg_speed", "mean_jerk", "ade", "fde", "ade_predlen30",
@@ -48,6 +48,25 @@ def _failure_counts(rows: dict[str, dict[str, Any]], ids: list[str]) -> dict[str
             "reasons": dict(Counter(str(rows[e].get("end_reason")) for e in failed))}
 
 
+def pooled_driving(runs: dict[str, dict[str, dict[str, Any]]], common: list[str]
+                   ) -> tuple[dict[str, tuple[float, float]], dict[str, dict[str, np.ndarray]], dict[str, np.ndarray]]:
+    """(bounds, scores, failed) of a declared set of runs ({label: {episode id: row}}) on their
+    `common` episodes: the P_drive bounds pooled over the episodes that drove to their end (the
+    release's min / max over all episodes of all methods), each run's [E] safety, efficiency,
+    comfort and p_drive, a failed episode scoring the worst bound on each term, and [E] failed flags."""
+    failed = {lab: np.array([bool(rows[e].get("failed")) for e in common]) for lab, rows in runs.items()}
+    values = {lab: {m: np.array([np.nan if rows[e].get("failed") else rows[e].get(m, np.nan) for e in common],
+                                np.float64) for m in P_DRIVE_METRICS} for lab, rows in runs.items()}
+    bounds = pooled_bounds(values)
+    scores = {}
+    for lab in runs:
+        for m, better in P_DRIVE_METRICS.items():
+            values[lab][m][failed[lab]] = bounds[m][0] if better == "higher" else bounds[m][1]
+        parts = p_drive_parts(values[lab], bounds)
+        scores[lab] = {**parts, "p_drive": p_drive(values[lab], bounds)}
+    return bounds, scores, failed
+
+
 def compare(folders: Sequence[Path], seed: int = 0) -> dict[str, Any]:
     from wm_bench.closedloop.summary import FAILED_SCORES  # the failure rule, one statement of it
 
@@ -62,17 +81,10 @@ def compare(folders: Sequence[Path], seed: int = 0) -> dict[str, Any]:
     if not common:
         raise ValueError("the runs share no episode: compare runs over the same scenarios")
     dropped = {lab: sorted(set(rows) - set(common)) for lab, rows in runs.items()}
-    failed = {lab: np.array([bool(rows[e].get("failed")) for e in common]) for lab, rows in runs.items()}
-    # P_drive: bounds pooled over the episodes that drove to their end; a failed one scores the worst bound.
-    values = {lab: {m: np.array([np.nan if rows[e].get("failed") else rows[e].get(m, np.nan) for e in common],
-                                np.float64) for m in P_DRIVE_METRICS} for lab, rows in runs.items()}
-    bounds = pooled_bounds(values)
-    for lab in runs:
-        for m, better in P_DRIVE_METRICS.items():
-            values[lab][m][failed[lab]] = bounds[m][0] if better == "higher" else bounds[m][1]
+    bounds, scores, failed = pooled_driving(runs, common)
     table: dict[str, dict[str, Any]] = {}
     for lab, rows in runs.items():
-        col = {"p_drive": p_drive(values[lab], bounds)}
+        col = {"p_drive": scores[lab]["p_drive"]}
         for m in COLUMNS[1:]:
             v = np.array([rows[e].get(m, np.nan) if not rows[e].get("failed") else np.nan for e in common], np.float64)
             if m in FAILED_SCORES:
