@@ -41,7 +41,9 @@ LAYERS: list[list[str]] = [
     ["wm_bench.closedloop.runner"],
     # 11: reports.
     ["wm_bench.report"],
-    # 12: command-line entry points.
+    # 12: the study: its steps as commands, then the report.
+    ["wm_bench.study"],
+    # 13: command-line entry points.
     ["wm_bench.cli"],
 ]
 

@@ -1,0 +1,144 @@
+"""Running a study: each step as its own command (train.py, evaluate.py, closedloop.py), in order,
+each skipped or resumed when its output is already there, then the report.
+
+Resumable at every level: a trained model is not retrained (its checkpoint is found under
+<out>/train), an evaluated one not re-evaluated (<out>/evaluate/<model>/metrics.json), and a cell
+runs with resume=true, so a killed study started again redoes no finished episode. One parallel
+layer at a time: the cells run one after another, each cell's episodes on the study's executor
+(local processes or Ray). After each cell its measured wall seconds per episode go to costs.json,
+from which `plan` projects the time of any study on this machine and on a cluster.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+from wm_bench.data.parquet_io import write_bytes_atomic
+from wm_bench.study.cells import (Cell, StudyConfig, cell_command, cells, evaluate_command, folders,
+                                  train_command)
+
+REPO_ENTRY = Path(__file__).resolve().parents[2]  # train.py, evaluate.py, closedloop.py live beside the package
+
+
+def _entry(script: str) -> list[str]:
+    """How to run one of the commands: the checkout's script, else the installed module."""
+    path = REPO_ENTRY / script
+    if path.is_file():
+        return [sys.executable, str(path)]
+    return [sys.executable, "-m", f"wm_bench.cli.{script[:-3]}"]
+
+
+def load_costs(path: Path) -> dict[str, Any]:
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError):
+        return {}
+
+
+def cost_key(cfg: StudyConfig, cell: Cell) -> str:
+    return f"{Path(cfg.store).name}/{cfg.split}/{cell.key}"
+
+
+def record_cost(path: Path, cfg: StudyConfig, cell: Cell, run_dir: Path, workers: int) -> dict[str, Any] | None:
+    """Wall seconds per episode of a finished cell (its summary's seconds over the episodes it ran
+    now, on `workers` workers), into costs.json."""
+    try:
+        s = json.loads((run_dir / "summary.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    if not s.get("ran_now"):
+        return None
+    entry = {"s_per_episode": float(s["seconds"]) / int(s["ran_now"]) * max(workers, 1), "episodes": int(s["ran_now"]),
+             "workers": workers, "measured": time.strftime("%Y-%m-%d %H:%M")}
+    costs = load_costs(path)
+    costs[cost_key(cfg, cell)] = entry
+    write_bytes_atomic(Path(path), (json.dumps(costs, indent=1, sort_keys=True) + "\n").encode())
+    return entry
+
+
+def plan(cfg: StudyConfig, costs: dict[str, Any], workers: int, cluster: list[int]) -> dict[str, Any]:
+    """The cells with their measured cost (CPU-seconds per episode, one worker) and the projections."""
+    rows, total, unmeasured = [], 0.0, []
+    for cell in cells(cfg):
+        done = _episodes_done(folders(cfg)["runs"] / cell.key)
+        left = max(cfg.episodes - done, 0)
+        c = costs.get(cost_key(cfg, cell))
+        sec = None if c is None else float(c["s_per_episode"])
+        if sec is None and left:
+            unmeasured.append(cell.key)
+        total += (sec or 0.0) * left
+        rows.append({"cell": cell.key, "episodes": cfg.episodes, "done": done, "s_per_episode": sec})
+    return {"cells": rows, "episodes": len(rows) * cfg.episodes, "cpu_s_left": total, "unmeasured": unmeasured,
+            "hours_here": total / max(workers, 1) / 3600.0,
+            "hours_cluster": {n: total / n / 3600.0 for n in cluster}}
+
+
+def _episodes_done(run_dir: Path) -> int:
+    ep = run_dir / "episodes"
+    return sum(1 for p in ep.iterdir() if (p / "meta.json").is_file()) if ep.is_dir() else 0
+
+
+def format_plan(cfg: StudyConfig, p: dict[str, Any], workers: int) -> str:
+    lines = [f"study {cfg.name}: {len(p['cells'])} cells x {cfg.episodes} scenarios = {p['episodes']} episodes "
+             f"on {cfg.store} ({cfg.split})", "", "| cell | done | s / episode (1 worker) |", "|---|---:|---:|"]
+    for r in p["cells"]:
+        lines.append(f"| {r['cell']} | {r['done']} of {r['episodes']} | "
+                     f"{'unmeasured' if r['s_per_episode'] is None else format(r['s_per_episode'], '.1f')} |")
+    lines += ["", f"projected, what is left: {p['cpu_s_left'] / 3600:.2f} CPU-hours; {p['hours_here']:.2f} h here on "
+                  f"{workers} workers; " + ", ".join(f"{h:.2f} h on {n} workers" for n, h in p["hours_cluster"].items())]
+    if p["unmeasured"]:
+        lines.append(f"{len(p['unmeasured'])} cells have no measured cost and are not in the projection "
+                     f"(probe=true runs one episode of each first): {', '.join(p['unmeasured'][:6])}"
+                     + (", ..." if len(p["unmeasured"]) > 6 else ""))
+    return "\n".join(lines)
+
+
+def _trained(cfg: StudyConfig, model: str) -> bool:
+    root = folders(cfg)["train"] / model
+    return root.is_dir() and any(root.glob("*/checkpoints/*.ckpt"))
+
+
+def run_study(cfg: StudyConfig, data_root: str, exec_overrides: list[str], workers: int, costs_path: Path, *,
+              probe: bool = False, max_cells: int | None = None, log: Callable[[str], None] = print) -> Path:
+    """Every step of the study (see the module docstring); returns the report folder."""
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+    def call(cmd: list[str], what: str) -> None:
+        t0 = time.perf_counter()
+        res = subprocess.run([*_entry(cmd[0]), *cmd[1:]], env=env, capture_output=True, text=True)
+        if res.returncode:
+            raise RuntimeError(f"{what} failed ({' '.join(cmd)}):\n{res.stdout[-3000:]}\n{res.stderr[-3000:]}")
+        log(f"{what}: {time.perf_counter() - t0:.1f} s")
+
+    for model in cfg.models:
+        if not _trained(cfg, model):
+            call(train_command(cfg, model, data_root) + ["progress=none"], f"train {model}")
+        if not (folders(cfg)["evaluate"] / model / "metrics.json").is_file():
+            call(evaluate_command(cfg, model, data_root), f"evaluate {model}")
+    todo = cells(cfg)
+    if probe:
+        costs = load_costs(costs_path)
+        for cell in todo:
+            if cost_key(cfg, cell) not in costs and _episodes_done(folders(cfg)["runs"] / cell.key) == 0:
+                call(cell_command(cfg, cell, data_root, ["exec.workers=0"], episodes=1), f"probe {cell.key}")
+                record_cost(costs_path, cfg, cell, folders(cfg)["runs"] / cell.key, 1)
+    for i, cell in enumerate(todo):
+        if max_cells is not None and i >= max_cells:
+            log(f"stopped after {max_cells} cells (max_cells)")
+            return folders(cfg)["report"]
+        run_dir = folders(cfg)["runs"] / cell.key
+        if _episodes_done(run_dir) >= cfg.episodes and (run_dir / "summary.json").is_file():
+            continue
+        call(cell_command(cfg, cell, data_root, exec_overrides), f"cell {i + 1}/{len(todo)} {cell.key}")
+        record_cost(costs_path, cfg, cell, run_dir, workers)
+    from wm_bench.report.study import write_report
+
+    out = folders(cfg)["report"]
+    write_report([folders(cfg)["runs"], folders(cfg)["evaluate"]], out)
+    return out
