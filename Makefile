@@ -14,7 +14,7 @@ install:
 
 demo: install
 	$(PY) -m wm_bench.cli.demo
-	$(PY) closedloop.py planner=rvo model=cv
+	$(PY) study.py study=demo
 
 test: install
 	$(PY) -m pytest

@@ -51,13 +51,15 @@ class Cell:
     experiment: str      # none (RVO) | fixed_planning | fixed_prediction
     tick_rate: float
     profile: str
+    calls: int | None = None  # fixed prediction's calls per step (None: the experiment's default)
 
     @property
     def key(self) -> str:
         """The cell's folder name and its key in costs.json."""
         if self.experiment == "none":
             return f"{self.planner}-{self.model}"
-        what = f"{self.tick_rate:g}hz" if self.experiment == "fixed_planning" else "fixed_prediction"
+        what = f"{self.tick_rate:g}hz" if self.experiment == "fixed_planning" else \
+            f"fixed_prediction{'' if self.calls is None else f'-{self.calls}calls'}"
         return f"{self.planner}-{self.model}-{what}-{self.profile}"
 
 
@@ -72,7 +74,8 @@ def cells(cfg: StudyConfig) -> list[Cell]:
                 if model not in regime.get("models", cfg.models):
                     continue
                 for profile in cfg.profiles:
-                    out.append(Cell(planner, model, regime["experiment"], float(regime.get("tick_rate", 30)), profile))
+                    out.append(Cell(planner, model, regime["experiment"], float(regime.get("tick_rate", 30)), profile,
+                                    None if regime.get("calls") is None else int(regime["calls"])))
     return out
 
 
@@ -102,4 +105,6 @@ def cell_command(cfg: StudyConfig, cell: Cell, data_root: str, exec_overrides: l
            f"out={folders(cfg)['runs'] / cell.key}", *exec_overrides, *cfg.closedloop]
     if cell.experiment != "none":
         cmd += [f"experiment={cell.experiment}", f"tick_rate={cell.tick_rate:g}", f"profile={cell.profile}"]
+        if cell.calls is not None:
+            cmd.append(f"budget.calls={cell.calls}")
     return cmd

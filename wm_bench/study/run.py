@@ -99,6 +99,21 @@ def format_plan(cfg: StudyConfig, p: dict[str, Any], workers: int) -> str:
     return "\n".join(lines)
 
 
+def _analytic(model: str) -> bool:
+    """A predictor with nothing to train (CV, CA): closedloop.py and evaluate.py build it from its config."""
+    import yaml
+
+    from wm_bench.conf import CONF_DIR
+    from wm_bench.models.registry import import_class, target_of
+
+    path = CONF_DIR / "model" / f"{model}.yaml"
+    try:
+        cls = import_class(target_of(yaml.safe_load(path.read_text())))
+    except (OSError, ValueError, ImportError):  # a config composed of others (hivt64): train it, train.py knows
+        return False
+    return getattr(cls, "kind", None) == "analytic"
+
+
 def _trained(cfg: StudyConfig, model: str) -> bool:
     root = folders(cfg)["train"] / model
     return root.is_dir() and any(root.glob("*/checkpoints/*.ckpt"))
@@ -117,7 +132,7 @@ def run_study(cfg: StudyConfig, data_root: str, exec_overrides: list[str], worke
         log(f"{what}: {time.perf_counter() - t0:.1f} s")
 
     for model in cfg.models:
-        if not _trained(cfg, model):
+        if not _analytic(model) and not _trained(cfg, model):
             call(train_command(cfg, model, data_root) + ["progress=none"], f"train {model}")
         if not (folders(cfg)["evaluate"] / model / "metrics.json").is_file():
             call(evaluate_command(cfg, model, data_root), f"evaluate {model}")
