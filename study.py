@@ -7,4 +7,4 @@ repository root.
 from wm_bench.cli.study import main
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

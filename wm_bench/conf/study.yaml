@@ -13,10 +13,3 @@ probe: false                 # first one episode of every cell without a measure
 max_cells: null              # stop after N closed-loop cells (null: all)
 costs: outputs/study/costs.json   # measured seconds per episode by cell, shared by every study on this machine
 cluster_workers: [8, 32]     # the dry run's projection on a cluster of N workers (exec=ray)
-
-hydra:
-  run:
-    dir: ${study.out}/hydra
-  job:
-    chdir: false
-  output_subdir: null

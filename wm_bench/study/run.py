@@ -1,7 +1,9 @@
-"""Running a study: each step as its own command (train.py, evaluate.py, closedloop.py), in order,
-each skipped or resumed when its output is already there, then the report.
+"""Running a study: each step as the command a user would type (train.py, evaluate.py, closedloop.py),
+in order, each skipped or resumed when its output is already there, then the report.
 
-Resumable at every level: a trained model is not retrained (its checkpoint is found under
+The cells run in this process (`run_cell`, the closedloop.py command composed with Hydra's
+compose API) on one executor for the whole study: a new interpreter and new workers per cell
+would cost seconds each. Resumable at every level: a trained model is not retrained (its checkpoint is found under
 <out>/train), an evaluated one not re-evaluated (<out>/evaluate/<model>/metrics.json), and a cell
 runs with resume=true, so a killed study started again redoes no finished episode. One parallel
 layer at a time: the cells run one after another, each cell's episodes on the study's executor
@@ -119,9 +121,35 @@ def _trained(cfg: StudyConfig, model: str) -> bool:
     return root.is_dir() and any(root.glob("*/checkpoints/*.ckpt"))
 
 
+def compose(name: str, overrides: list[str]):
+    """The resolved config `name` of wm_bench/conf with `overrides`, as the command would see it."""
+    from hydra import compose as hydra_compose, initialize_config_dir
+
+    from wm_bench.closedloop.runner import register_resolvers
+    from wm_bench.conf import CONF_DIR
+
+    register_resolvers()
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):
+        return hydra_compose(name, overrides=list(overrides))
+
+
+def run_cell(cmd: list[str], executor: Any) -> None:
+    """One closedloop.py command (`cell_command`) in this process, its episodes on `executor` (None:
+    here): what closedloop.py does, without a new interpreter and new workers for every cell."""
+    from omegaconf import OmegaConf
+
+    from wm_bench.closedloop.runner import run_closed_loop, run_config
+
+    cfg = compose("closedloop", cmd[1:])  # the store exists: evaluate.py, which runs first, builds the demo store
+    run_closed_loop(run_config(OmegaConf.to_container(cfg, resolve=True)), Path(cfg.store), Path(cfg.out), executor,
+                    progress=False)
+
+
 def run_study(cfg: StudyConfig, data_root: str, exec_overrides: list[str], workers: int, costs_path: Path, *,
-              probe: bool = False, max_cells: int | None = None, log: Callable[[str], None] = print) -> Path:
-    """Every step of the study (see the module docstring); returns the report folder."""
+              probe: bool = False, max_cells: int | None = None, log: Callable[[str], None] = print,
+              executor: Any = None) -> Path:
+    """Every step of the study (see the module docstring); returns the report folder. The cells run
+    in this process, their episodes on `executor` (one for the whole study; None: in this process)."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
     def call(cmd: list[str], what: str) -> None:
@@ -141,7 +169,9 @@ def run_study(cfg: StudyConfig, data_root: str, exec_overrides: list[str], worke
         costs = load_costs(costs_path)
         for cell in todo:
             if cost_key(cfg, cell) not in costs and _episodes_done(folders(cfg)["runs"] / cell.key) == 0:
-                call(cell_command(cfg, cell, data_root, ["exec.workers=0"], episodes=1), f"probe {cell.key}")
+                t0 = time.perf_counter()
+                run_cell(cell_command(cfg, cell, data_root, ["exec.workers=0"], episodes=1), None)
+                log(f"probe {cell.key}: {time.perf_counter() - t0:.1f} s")
                 record_cost(costs_path, cfg, cell, folders(cfg)["runs"] / cell.key, 1)
     for i, cell in enumerate(todo):
         if max_cells is not None and i >= max_cells:
@@ -150,7 +180,9 @@ def run_study(cfg: StudyConfig, data_root: str, exec_overrides: list[str], worke
         run_dir = folders(cfg)["runs"] / cell.key
         if _episodes_done(run_dir) >= cfg.episodes and (run_dir / "summary.json").is_file():
             continue
-        call(cell_command(cfg, cell, data_root, exec_overrides), f"cell {i + 1}/{len(todo)} {cell.key}")
+        t0 = time.perf_counter()
+        run_cell(cell_command(cfg, cell, data_root, exec_overrides), executor)
+        log(f"cell {i + 1}/{len(todo)} {cell.key}: {time.perf_counter() - t0:.1f} s")
         record_cost(costs_path, cfg, cell, run_dir, workers)
     from wm_bench.report.study import write_report
 

@@ -3,10 +3,12 @@
 # planning at 30 Hz and 1 Hz and fixed prediction, 5 scenarios per cell driven for 15 s each, in under
 # 15 minutes from a fresh clone on 2 cores (docs/study.md has the measured times).
 #
-# What the demo leaves out, for time: DESPOT at 1 Hz gives a step 9 s of (virtual) time, so a
-# predictor charged 10 ms a call (LSTM, profile=paper) makes ~900 calls a step, ~10 s of real time on
-# this CPU: LSTM runs DESPOT at 30 Hz only. Fixed prediction gives 100 calls a step here (the paper:
-# 1,000), and only to CV and CA. study=paper runs every cell.
+# What the demo leaves out, for time (measured 2026-12-22, docs/study.md): LSTM drives with RVO only.
+# Under DESPOT every planning step also rolls the predictor 30 times to log its prediction, so a
+# DESPOT-LSTM cell of 5 episodes costs ~6 CPU-minutes even at 30 Hz, and at 1 Hz (9 s of virtual time
+# a step, ~900 calls at LSTM's 10 ms) far more. KNN, charged the paper's 224 ms a call, is the slow
+# predictor of DESPOT's cells. Fixed prediction gives 100 calls a step (the paper: 1,000), to CV and
+# CA. study=paper runs every cell.
 name: demo
 store: ${data_root}/demo
 split: val
@@ -16,7 +18,7 @@ train:                       # train.py overrides per model (models not listed: 
   lstm: ["trainer.max_epochs=4"]
 planners: [rvo, despot]
 regimes:                     # DESPOT's compute settings (RVO has no budget: one cell per model)
-  - {experiment: fixed_planning, tick_rate: 30}
+  - {experiment: fixed_planning, tick_rate: 30, models: [cv, ca, knn]}
   - {experiment: fixed_planning, tick_rate: 1, models: [cv, ca, knn]}
   - {experiment: fixed_prediction, tick_rate: 30, models: [cv, ca], calls: 100}
 profiles: [paper]            # virtual-clock latency profiles (measured: python -m wm_bench.models.profile first)
