@@ -1,22 +1,28 @@
 # Quickstart: `make demo` and `make test`. Both create or refresh .venv first.
 # torch==2.13.0 on the same pip command line makes pip take the CPU wheel on these machines instead of a
 # multi-GB CUDA build; elsewhere it is an ordinary pin a GPU user can drop (`pip install -e ".[dev]"`).
+# The demo needs the package only; the tests also need the dev extras (pytest, Ray, av2, pyrvo, Playwright).
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
-PIP_INSTALL := $(VENV)/bin/pip install --quiet torch==2.13.0 -e ".[dev]"
+PIP := $(VENV)/bin/pip install --quiet torch==2.13.0
 
-.PHONY: install demo test clean-data
+.PHONY: venv install install-dev demo test clean-data
 
-install:
+venv:
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PIP_INSTALL)
+
+install: venv
+	$(PIP) -e .
+
+install-dev: venv
+	$(PIP) -e ".[dev]"
 
 demo: install
 	$(PY) -m wm_bench.cli.demo
 	$(PY) study.py study=demo
 
-test: install
+test: install-dev
 	$(PY) -m pytest
 
 clean-data:

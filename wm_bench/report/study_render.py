@@ -25,10 +25,11 @@ def _f(v: float, spec: str = ".3g") -> str:
     return "–" if v is None or not np.isfinite(v) else format(v, spec)
 
 
-def _ci(c) -> str:
+def _ci(c, missing: str = "no value (n=0)") -> str:
+    """`mean [lo, hi] n=`; `missing` where the run has no finite value (or, with c None, no run)."""
     if c is None or c.n == 0:
-        return "–"
-    return f"{_f(c.mean)} [{_f(c.lo)}, {_f(c.hi)}]" + (f" n={c.n}" if c.n else "")
+        return missing
+    return f"{_f(c.mean)} [{_f(c.lo)}, {_f(c.hi)}] n={c.n}"
 
 
 def tables(data: dict[str, Any], inputs) -> list[Table]:
@@ -72,7 +73,7 @@ def tables(data: dict[str, Any], inputs) -> list[Table]:
     out.append(Table("Table 4: inference time against driving performance",
                      ["predictor", "latency p50 ms (evaluate.py)", "closed loop ms / call",
                       *(f"{p} {r}" for p, r in t4["columns"])],
-                     [[m, _f(row["latency_ms"]), _f(row["loop_ms"]), *(_ci(row["p_drive"].get(c)) for c in t4["columns"])]
+                     [[m, _f(row["latency_ms"]), _f(row["loop_ms"]), *(_ci(row["p_drive"].get(c), "not run") for c in t4["columns"])]
                       for m, row in t4["rows"].items()],
                      ["Sorted by latency. Under fixed planning a step has 0.3 s x 30 / rate of (virtual or wall) "
                       "clock; fixed prediction gives every predictor the same number of calls."]))
