@@ -53,10 +53,14 @@ def test_a_killed_study_resumes_and_ends_with_its_report(cl_store, split, tmp_pa
     assert {k: after[k] for k in first} == first  # nothing finished was redone
     assert len(after) == 2 * 2  # rvo-cv and despot-cv-30hz-paper, two scenarios each
     assert (out / "report" / "report.html").is_file() and "report" in res.stdout
-    costs = json.loads((out / "costs.json").read_text())
-    assert {k.split("/")[-1] for k in costs} == {"rvo-cv", "despot-cv-30hz-paper"}
+    # A cell's cost is measured by the episodes it ran in one go: the one the kill cut short has one
+    # where the restart still had episodes of it to run (the kill may land after its last one).
+    costs = {k.split("/")[-1] for k in json.loads((out / "costs.json").read_text())}
+    assert "despot-cv-30hz-paper" in costs and costs <= {"rvo-cv", "despot-cv-30hz-paper"}
     dry = subprocess.run(_cmd(cl_store, split, out, "dry_run=true", "study.episodes=4"), cwd=REPO, env=env,
                          capture_output=True, text=True)
     assert dry.returncode == 0, dry.stderr[-2000:]
     assert "2 cells x 4 scenarios = 8 episodes" in dry.stdout and "2 of 4" in dry.stdout
-    assert "CPU-hours" in dry.stdout and "unmeasured" not in dry.stdout.split("projected")[1]
+    projected = dry.stdout.split("projected")[1]
+    assert "CPU-hours" in projected
+    assert ("no measured cost" in projected) == ("rvo-cv" not in costs)  # an unmeasured cell is named, not guessed

@@ -95,8 +95,8 @@ def format_plan(cfg: StudyConfig, p: dict[str, Any], workers: int) -> str:
     lines += ["", f"projected, what is left: {p['cpu_s_left'] / 3600:.2f} CPU-hours; {p['hours_here']:.2f} h here on "
                   f"{workers} workers; " + ", ".join(f"{h:.2f} h on {n} workers" for n, h in p["hours_cluster"].items())]
     if p["unmeasured"]:
-        lines.append(f"{len(p['unmeasured'])} cells have no measured cost and are not in the projection "
-                     f"(probe=true runs one episode of each first): {', '.join(p['unmeasured'][:6])}"
+        lines.append(f"not in the projection, no measured cost yet ({len(p['unmeasured'])} of {len(p['cells'])} "
+                     f"cells; probe=true runs one episode of each first): {', '.join(p['unmeasured'][:6])}"
                      + (", ..." if len(p["unmeasured"]) > 6 else ""))
     return "\n".join(lines)
 
