@@ -89,8 +89,8 @@ def test_p_drive_is_normalised_over_the_declared_set(tmp_path) -> None:
     store.mkdir()
     two = [write_run(tmp_path / "runs", m, store) for m in ("cv", "ca")] + \
         [write_eval(tmp_path, m, store) for m in ("cv", "ca")]
-    p2 = {r.model: c["p_drive"].mean for (lab, r), c in zip(compute(load_inputs(two))["runs"].items(),
-                                                          compute(load_inputs(two))["per_run"].values())}
+    data2 = compute(load_inputs(two))
+    p2 = {r.model: data2["per_run"][lab]["p_drive"].mean for lab, r in data2["runs"].items()}
     # Over {cv, ca} alone the bounds are near-miss [0, 0.5], speed [3, 6], jerk [0, 5]: ca scores 0, cv 1.
     assert p2 == {"cv": pytest.approx(1.0, abs=1e-5), "ca": pytest.approx(0.0, abs=1e-5)}
     three = two + [write_run(tmp_path / "runs", "lstm", store), write_eval(tmp_path, "lstm", store)]

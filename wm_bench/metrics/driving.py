@@ -265,10 +265,15 @@ def p_drive_parts(values: Mapping[str, np.ndarray], bounds: Mapping[str, tuple[f
     return parts
 
 
+def p_drive_of(parts: Mapping[str, np.ndarray]) -> np.ndarray:
+    """[E] P_drive per episode from its `p_drive_parts`: their mean."""
+    return np.mean(np.stack(list(parts.values())), axis=0)
+
+
 def p_drive(values: Mapping[str, np.ndarray], bounds: Mapping[str, tuple[float, float]],
             clip: bool = False) -> np.ndarray:
     """[E] P_drive per episode: the mean of `p_drive_parts`."""
-    return np.mean(np.stack(list(p_drive_parts(values, bounds, clip).values())), axis=0)
+    return p_drive_of(p_drive_parts(values, bounds, clip))
 
 
 def pooled_bounds(values_per_method: Mapping[str, Mapping[str, np.ndarray]],

@@ -25,7 +25,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from wm_bench.data.parquet_io import write_bytes_atomic
-from wm_bench.metrics.driving import P_DRIVE_METRICS, p_drive, p_drive_parts, pooled_bounds
+from wm_bench.metrics.driving import P_DRIVE_METRICS, p_drive_of, p_drive_parts, pooled_bounds
 from wm_bench.metrics.summary import bootstrap_ci
 
 COLUMNS = ("p_drive", "near_miss_rate", "collision_rate", "avg_speed", "mean_jerk", "ade", "fde", "ade_predlen30",
@@ -63,7 +63,7 @@ def pooled_driving(runs: dict[str, dict[str, dict[str, Any]]], common: list[str]
         for m, better in P_DRIVE_METRICS.items():
             values[lab][m][failed[lab]] = bounds[m][0] if better == "higher" else bounds[m][1]
         parts = p_drive_parts(values[lab], bounds)
-        scores[lab] = {**parts, "p_drive": p_drive(values[lab], bounds)}
+        scores[lab] = {**parts, "p_drive": p_drive_of(parts)}
     return bounds, scores, failed
 
 

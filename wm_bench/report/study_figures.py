@@ -62,7 +62,7 @@ def _panels(data: dict[str, Any], inputs, metrics: list[tuple[str, str]], band_k
             caption: str) -> Figure:
     import matplotlib.pyplot as plt
 
-    groups = {k: v for k, v in data["groups"].items()}
+    groups = data["groups"]
     rows, cols = max(1, len(groups)), len(metrics)
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.4 * rows), squeeze=False)
     for i, ((planner, regime), labs) in enumerate(sorted(groups.items())):

@@ -21,7 +21,9 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
+from wm_bench.data.episode_log import list_episodes
 from wm_bench.data.parquet_io import write_bytes_atomic
+from wm_bench.models.checkpoint import run_checkpoints
 from wm_bench.study.cells import (Cell, StudyConfig, cell_command, cells, evaluate_command, folders,
                                   train_command)
 
@@ -82,8 +84,8 @@ def plan(cfg: StudyConfig, costs: dict[str, Any], workers: int, cluster: list[in
 
 
 def _episodes_done(run_dir: Path) -> int:
-    ep = run_dir / "episodes"
-    return sum(1 for p in ep.iterdir() if (p / "meta.json").is_file()) if ep.is_dir() else 0
+    """Finished episodes of a cell's folder (as closedloop.py's resume counts them: no temporary one)."""
+    return len(list_episodes(run_dir / "episodes"))
 
 
 def format_plan(cfg: StudyConfig, p: dict[str, Any], workers: int) -> str:
@@ -117,8 +119,8 @@ def _analytic(model: str) -> bool:
 
 
 def _trained(cfg: StudyConfig, model: str) -> bool:
-    root = folders(cfg)["train"] / model
-    return root.is_dir() and any(root.glob("*/checkpoints/*.ckpt"))
+    """A checkpoint that the cells' ckpt=auto will find under <out>/train."""
+    return bool(run_checkpoints(folders(cfg)["train"], model))
 
 
 def compose(name: str, overrides: list[str]):
