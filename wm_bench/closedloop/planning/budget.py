@@ -24,6 +24,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
+import numpy as np
+
 from wm_bench.conf import CONF_DIR
 from wm_bench.errors import DataError
 
@@ -152,6 +154,20 @@ class StepBudget:
         if self.cfg.kind == "time":
             return self.elapsed >= self.cfg.seconds
         return False
+
+    def clock_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """This step's virtual clock as arrays a numba search charges in place (`despot/fused.py`):
+        [kind (its index in KINDS), calls cap, seconds, a, b, sim_step_s, charged] float64 and
+        [calls, rows, sim_steps] int64; `absorb_clock` takes them back."""
+        if self.cfg.clock != "virtual":
+            raise ValueError("only the virtual clock can be charged outside Python")
+        p = self.profile
+        return (np.array([KINDS.index(self.cfg.kind), self.cfg.calls, self.cfg.seconds, p.a, p.b, p.sim_step_s,
+                          self.charged], np.float64), np.array([self.calls, self.rows, self.sim_steps], np.int64))
+
+    def absorb_clock(self, clock: np.ndarray, used: np.ndarray) -> None:
+        """The state of `clock_arrays` after a numba search charged them."""
+        self.calls, self.rows, self.sim_steps, self.charged = int(used[0]), int(used[1]), int(used[2]), float(clock[6])
 
     def stats(self) -> dict[str, float]:
         return {"budget_calls": float(self.calls), "budget_rows": float(self.rows),

@@ -300,10 +300,7 @@ class Search:
         if b is None:
             clock, used = np.array([fused.NO_BUDGET, 0, 0, 0, 0, 0, 0.0]), np.zeros(3, np.int64)
         else:
-            kind = {"none": fused.BUDGET_NONE, "calls": fused.BUDGET_CALLS, "time": fused.BUDGET_TIME}[b.cfg.kind]
-            clock = np.array([kind, b.cfg.calls, b.cfg.seconds, b.profile.a, b.profile.b, b.profile.sim_step_s,
-                              b.charged], dtype=np.float64)
-            used = np.array([b.calls, b.rows, b.sim_steps], np.int64)
+            clock, used = b.clock_arrays()
         tree = (t.parent, t.depth, t.action, t.member, t.term, t.ego, t.exo, t.exo_h, t.l0, t.u0, t.lo, t.up, t.q_rho,
                 t.q_lo, t.q_up, t.child_start, t.child_n)
         w_of_depth = np.array([self.gamma ** d / self.K for d in range(self.d_max)])
@@ -321,7 +318,7 @@ class Search:
                        ("rollout_calls", fused.C_ROLLOUT_CALLS)):
             self.counts[key] += int(counts[i])
         if b is not None:
-            b.calls, b.rows, b.sim_steps, b.charged = int(used[0]), int(used[1]), int(used[2]), float(clock[6])
+            b.absorb_clock(clock, used)
         if counts[fused.C_NONFINITE]:
             raise PredictorFailure("predictor_nan", f"non-finite prediction in the search at step {self.exo.step}")
         self.stop = STOP_REASONS[int(counts[fused.C_STOP])]
