@@ -89,8 +89,7 @@ def common(cfg: StudyConfig, data_root: str) -> list[str]:
 
 
 def train_command(cfg: StudyConfig, model: str, data_root: str) -> list[str]:
-    return ["train.py", f"model={model}", f"store={cfg.store}", f"data_root={data_root}",
-            f"runs_root={folders(cfg)['train']}", *cfg.train.get(model, ())]
+    return ["train.py", f"model={model}", *common(cfg, data_root), *cfg.train.get(model, ())]
 
 
 def evaluate_command(cfg: StudyConfig, model: str, data_root: str) -> list[str]:
