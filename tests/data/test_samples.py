@@ -247,3 +247,31 @@ def test_compiled_lane_features_match_numpy_reference_on_a_summit_map(summit_map
         assert np.array_equal(mask, out[..., LANE_FEATURES.index("valid")] == 1.0)
         out32, _, _ = lane_features_into(pieces, poses, radius, max_lanes, len(LANE_FEATURES), np.float32)
         assert out32.dtype == np.float32 and np.abs(out32 - ref).max() < 1e-4
+
+
+@pytest.mark.realdata
+def test_lanes_left_for_later_fill_to_the_same_features(summit_maps):
+    """extract_agents(lanes=False) keeps the selection; fill_lanes from world_from_agent gives the
+    very features lanes=True computes (bit for bit), whole or for any subset of rows."""
+    from wm_bench.data.lane_vectors import fill_lanes
+    from wm_bench.data.maps.sumo import read_sumo_net
+    from wm_bench.data.synthetic import synthetic_scenarios
+
+    graph = read_sumo_net(summit_maps["beijing"])
+    pieces = build_lane_pieces(graph)
+    s = synthetic_scenarios(graph, 1, 3, num_agents=12)[0]
+    rows = sample_rows(s, "train")
+    full = extract_agents(s, pieces, rows, dtype=np.float32)
+    lazy = extract_agents(s, pieces, rows, dtype=np.float32, lanes=False)
+    assert lazy.lanes_mask is None and lazy.lanes.dtype == np.int32 and lazy.lanes.ndim == 2
+    np.testing.assert_array_equal(lazy.num_lanes, full.num_lanes)
+    feats, mask = fill_lanes(pieces, lazy.world_from_agent, lazy.lanes, lazy.num_lanes, 50.0, len(LANE_FEATURES),
+                             np.float32)
+    np.testing.assert_array_equal(feats, full.lanes)
+    np.testing.assert_array_equal(mask, full.lanes_mask)
+    one = slice(1, 2)
+    f1, m1 = fill_lanes(pieces, lazy.world_from_agent[one], lazy.lanes[one], lazy.num_lanes[one], 50.0,
+                        len(LANE_FEATURES), np.float32)
+    n = int(full.num_lanes[1])
+    np.testing.assert_array_equal(f1[0], full.lanes[1, :n])
+    np.testing.assert_array_equal(m1[0], full.lanes_mask[1, :n])

@@ -24,8 +24,10 @@ early_stopping: {patience: 10, min_delta: 0.0}
 loader:
   batch_size: ${oc.select:model.batch_size,64}
   num_workers: 0
-  shuffle_window: 16         # scenarios whose samples are shuffled together
-  cache_size: 32
+  sampler: auto              # grouped | two_level | auto: two_level beyond 64 shards (data/datamodule.py)
+  shuffle_window: 16         # grouped: scenarios whose samples are shuffled together
+  cache_size: 32             # grouped: scenarios kept extracted
+  group_shards: 4            # two_level: shards mixed at any point of an epoch
   pin_memory: false
 progress: tqdm               # tqdm | rich | none
 resume: false                # true: this run folder's last.ckpt, else the newest run of the model; or a path

@@ -2,7 +2,15 @@
 
 Imports torch and pytorch_lightning; nothing in `wm_bench.data.__init__` imports this module, so the
 simulator never pulls them in. Shuffling is seeded: the order of epoch e depends only on
-(seed, e) (`ScenarioGroupedSampler`), whatever the number of workers.
+(seed, e) and the loader settings. Two samplers:
+
+- "grouped" (`ScenarioGroupedSampler`): scenarios shuffled in windows; every shard stays decoded in
+  the store's cache, so it suits stores of at most `ScenarioStore`'s 64 cached shards.
+- "two_level" (`wm_bench.data.shuffle`): shard order, then samples within a rolling group of
+  `group_shards` shards, one stream per worker; memory is bounded by shards whatever the store's
+  size, and the training loader's position within an epoch is saved with Lightning's checkpoint.
+
+"auto" takes "two_level" for a store of more than 64 shards and "grouped" otherwise.
 """
 
 from __future__ import annotations
@@ -17,10 +25,14 @@ from wm_bench.data.batch import collate_agents, collate_scenes
 from wm_bench.data.dataset import AgentDataset, ScenarioGroupedSampler, SceneDataset, seed_worker
 from wm_bench.data.scene_batch import collate_scene_graphs
 from wm_bench.data.scene_dataset import SceneGraphDataset
-from wm_bench.data.store import ScenarioStore
+from wm_bench.data.shuffle import ResumableLoader, TwoLevelBatchSampler
+from wm_bench.data.store import ScenarioStore, read_manifest
+from wm_bench.data.worker_batches import BatchLoader
 
 
 CENTRIC = ("agent", "scene", "scene_graph")
+SAMPLERS = ("auto", "grouped", "two_level")
+GROUPED_MAX_SHARDS = 64  # ScenarioStore's default shard cache: beyond it the grouped order thrashes
 COLLATE = {"agent": collate_agents, "scene": collate_scenes, "scene_graph": collate_scene_graphs}
 
 
@@ -36,8 +48,11 @@ class ScenarioDataModule(pl.LightningDataModule):
         val_mode, test_mode: `AgentDataset` / `SceneGraphDataset` modes for evaluation ("eval_focal" scores the focal
             agent, as the release did; "eval_all" every agent present at the last observed frame).
         seed: shuffling seed of the training loader.
-        shuffle_window: scenarios whose samples are shuffled together (see `ScenarioGroupedSampler`).
-        cache_size: scenarios kept extracted per dataset (per worker); at least `shuffle_window`.
+        sampler: "auto" | "grouped" | "two_level" (module doc).
+        shuffle_window: grouped only: scenarios whose samples are shuffled together.
+        cache_size: grouped only: scenarios kept extracted per dataset (per worker); at least `shuffle_window`.
+        group_shards: two_level only: shards whose samples are mixed at any point of an epoch (each
+            worker then holds group_shards + 1 shards decoded and extracted).
         pin_memory: pin batches (for GPU training).
         center: scene-centric only, "ego" or "focal".
         sample: further dataset keywords (radius, max_neighbors, max_lanes, observed_only, ...).
@@ -47,11 +62,14 @@ class ScenarioDataModule(pl.LightningDataModule):
                  train_split: str | None = "train", val_split: str | None = "val", test_split: str | None = "test",
                  val_mode: str = "eval_focal", test_mode: str = "eval_focal", seed: int = 0,
                  shuffle_window: int = 16, cache_size: int = 32, pin_memory: bool = False, center: str = "ego",
-                 sample: dict[str, Any] | None = None) -> None:
+                 sample: dict[str, Any] | None = None, sampler: str = "auto", group_shards: int = 4) -> None:
         super().__init__()
         if centric not in CENTRIC:
             raise ValueError(f"centric {centric!r} is not one of {CENTRIC}")
-        self.save_hyperparameters()
+        if sampler not in SAMPLERS:
+            raise ValueError(f"sampler {sampler!r} is not one of {SAMPLERS}")
+        self.save_hyperparameters(ignore=["root"])
+        self.hparams["root"] = str(root)  # a Path would not load under torch.load(weights_only=True)
         self.root = Path(root)
         self.batch_size, self.num_workers, self.centric = batch_size, num_workers, centric
         self.splits = {"train": train_split, "val": val_split, "test": test_split}
@@ -59,29 +77,39 @@ class ScenarioDataModule(pl.LightningDataModule):
         self.seed, self.shuffle_window, self.pin_memory, self.center = seed, shuffle_window, pin_memory, center
         self.cache_size = max(cache_size, shuffle_window)
         self.sample = dict(sample or {})
+        self._sampler, self.group_shards = sampler, int(group_shards)
         self.datasets: dict[str, AgentDataset | SceneDataset | SceneGraphDataset] = {}
         self._store: ScenarioStore | None = None
 
     @property
     def store(self) -> ScenarioStore:
-        if self._store is None:
-            self._store = ScenarioStore(self.root)
+        if self._store is None:  # under two_level, decoded shards are bounded like the extracted ones
+            shards = self.group_shards + 1 if self.sampler == "two_level" else GROUPED_MAX_SHARDS
+            self._store = ScenarioStore(self.root, cache_shards=shards)
         return self._store
+
+    @property
+    def sampler(self) -> str:
+        """The sampler in use ("auto" resolved against the store's shard count)."""
+        if self._sampler == "auto":
+            many = len(read_manifest(self.root)["shards"]) > GROUPED_MAX_SHARDS
+            self._sampler = "two_level" if many else "grouped"
+        return self._sampler
 
     def _dataset(self, stage: str) -> AgentDataset | SceneDataset | SceneGraphDataset:
         if stage not in self.datasets:
             split = self.splits[stage]
             if split is None:
                 raise ValueError(f"no {stage} split configured")
+            cache = {"cache_size": self.cache_size,
+                     "cache_shards": self.group_shards + 1 if self.sampler == "two_level" else None}
             if self.centric == "agent":
-                self.datasets[stage] = AgentDataset(self.store, split, mode=self.modes[stage],
-                                                    cache_size=self.cache_size, **self.sample)
+                self.datasets[stage] = AgentDataset(self.store, split, mode=self.modes[stage], **cache, **self.sample)
             elif self.centric == "scene_graph":
-                self.datasets[stage] = SceneGraphDataset(self.store, split, mode=self.modes[stage],
-                                                         cache_size=self.cache_size, **self.sample)
+                self.datasets[stage] = SceneGraphDataset(self.store, split, mode=self.modes[stage], **cache,
+                                                         **self.sample)
             else:
-                self.datasets[stage] = SceneDataset(self.store, split, center=self.center,
-                                                    cache_size=self.cache_size, **self.sample)
+                self.datasets[stage] = SceneDataset(self.store, split, center=self.center, **cache, **self.sample)
         return self.datasets[stage]
 
     def setup(self, stage: str | None = None) -> None:
@@ -92,13 +120,16 @@ class ScenarioDataModule(pl.LightningDataModule):
 
     def _loader(self, stage: str, shuffle: bool) -> DataLoader:
         ds = self._dataset(stage)
+        workers = self.num_workers
+        common = {"num_workers": workers, "collate_fn": COLLATE[self.centric], "persistent_workers": workers > 0,
+                  "pin_memory": self.pin_memory, "worker_init_fn": seed_worker if workers > 0 else None}
+        if self.sampler == "two_level":
+            batches = TwoLevelBatchSampler(ds.sample_shard, self.batch_size, shuffle=shuffle, seed=self.seed,
+                                           group_shards=self.group_shards, streams=max(1, workers))
+            return ResumableLoader(ds, batch_sampler=batches, **common)
         sampler = ScenarioGroupedSampler(ds.sample_scenario, shuffle=shuffle, seed=self.seed,
                                          window=self.shuffle_window)
-        workers = self.num_workers
-        return DataLoader(ds, batch_size=self.batch_size, sampler=sampler, num_workers=workers,
-                          collate_fn=COLLATE[self.centric],
-                          persistent_workers=workers > 0, pin_memory=self.pin_memory,
-                          worker_init_fn=seed_worker if workers > 0 else None)
+        return BatchLoader(ds, batch_size=self.batch_size, sampler=sampler, **common)
 
     def train_dataloader(self) -> DataLoader:
         return self._loader("train", shuffle=True)

@@ -243,6 +243,31 @@ def _fill_kernel(start, delta, mask, kind, inter, poses, cos_h, sin_h, sel, coun
                 out_mask[r, j, k] = True
 
 
+def select_lanes(pieces: LanePieces, poses: np.ndarray, radius: float, max_lanes: int) -> tuple[np.ndarray, np.ndarray]:
+    """The pieces near poses [R, 3] (x, y used), nearest first: sel [R, max_lanes] int64 piece
+    indices (-1 padded), counts [R]. Same selection as `query_pieces`."""
+    q = np.ascontiguousarray(np.asarray(poses, dtype=np.float64)[:, :2])
+    return _select_kernel(pieces.start, pieces.delta, pieces.mask, pieces.center, pieces.reach, q,
+                          float(radius), int(max_lanes))
+
+
+def fill_lanes(pieces: LanePieces, world_from_agent: np.ndarray, sel: np.ndarray, counts: np.ndarray, radius: float,
+               num_features: int, dtype: type = np.float64) -> tuple[np.ndarray, np.ndarray]:
+    """Features [R, L, P, F] and mask [R, L, P] of the selected pieces sel [R, >=L] in the frames
+    world_from_agent [R, 3, 3] (L = the largest count). The frame's cos / sin are read from the
+    matrix, which holds exactly the values `lane_features_into` computes from the poses."""
+    W = np.asarray(world_from_agent, dtype=np.float64)
+    R, L = W.shape[0], int(counts.max()) if W.shape[0] else 0
+    out = np.zeros((R, L, pieces.points, num_features), dtype=dtype)
+    out_mask = np.zeros((R, L, pieces.points), dtype=np.bool_)
+    origin = np.ascontiguousarray(W[:, :2, 2])
+    _fill_kernel(pieces.start, pieces.delta, pieces.mask, pieces.kind, pieces.is_intersection, origin,
+                 np.ascontiguousarray(W[:, 0, 0]), np.ascontiguousarray(W[:, 1, 0]),
+                 np.ascontiguousarray(sel, dtype=np.int64), np.asarray(counts, dtype=np.int64), float(radius),
+                 out, out_mask)
+    return out, out_mask
+
+
 def lane_features_into(pieces: LanePieces, poses: np.ndarray, radius: float, max_lanes: int,
                        num_features: int, dtype: type = np.float64) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Lane vectors near poses [R, 3] in each pose's frame: features [R, L, P, F], mask [R, L, P], counts [R].
@@ -251,9 +276,7 @@ def lane_features_into(pieces: LanePieces, poses: np.ndarray, radius: float, max
     (zeros elsewhere); L = the largest count. Same selection as `query_pieces`.
     """
     poses = np.ascontiguousarray(poses, dtype=np.float64)
-    q = np.ascontiguousarray(poses[:, :2])
-    sel, counts = _select_kernel(pieces.start, pieces.delta, pieces.mask, pieces.center, pieces.reach, q,
-                                 float(radius), int(max_lanes))
+    sel, counts = select_lanes(pieces, poses, radius, max_lanes)
     R, L = poses.shape[0], int(counts.max()) if poses.shape[0] else 0
     out = np.zeros((R, L, pieces.points, num_features), dtype=dtype)
     out_mask = np.zeros((R, L, pieces.points), dtype=np.bool_)

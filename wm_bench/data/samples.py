@@ -24,7 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from wm_bench.data.lane_vectors import LanePieces, lane_features_into
+from wm_bench.data.lane_vectors import LanePieces, lane_features_into, select_lanes
 from wm_bench.data.scenario import Scenario
 from wm_bench.data.types import Category
 
@@ -270,10 +270,14 @@ def nearest_neighbors(pos0: np.ndarray, present: np.ndarray, rows: np.ndarray, r
 
 
 def extract_agents(s: Scenario, pieces: LanePieces, rows: np.ndarray, config: SampleConfig = SampleConfig(),
-                   obs_len: int | None = None, fut_len: int | None = None, dtype: type = np.float64) -> AgentSamples:
+                   obs_len: int | None = None, fut_len: int | None = None, dtype: type = np.float64,
+                   lanes: bool = True) -> AgentSamples:
     """Agent-centric samples for the track rows `rows` of `s` (see `sample_rows`).
 
-    Features come in `dtype` (float32 for batches); `world_from_agent` is always float64.
+    Features come in `dtype` (float32 for batches); `world_from_agent` is always float64. With
+    lanes=False the lane features are left for later: `lanes` holds the selected pieces [R, L]
+    (int32, -1 padded), `lanes_mask` is None, and `lane_vectors.fill_lanes` gives the features
+    (a twentieth of the memory while samples wait in a cache).
     """
     hist, fut = windows(s, obs_len, fut_len)
     rows = np.asarray(rows, dtype=np.int64)
@@ -287,13 +291,17 @@ def extract_agents(s: Scenario, pieces: LanePieces, rows: np.ndarray, config: Sa
     g = np.maximum(nb, 0)
     nb_mask = mask[g] & (nb >= 0)[..., None]
     neighbors = state_features(st, g, nb_mask, poses, dtype)
-    lanes, lanes_mask, num_lanes = lane_features_into(pieces, poses, config.radius, config.max_lanes,
-                                                      len(LANE_FEATURES), dtype)
+    if lanes:
+        lane_f, lanes_mask, num_lanes = lane_features_into(pieces, poses, config.radius, config.max_lanes,
+                                                           len(LANE_FEATURES), dtype)
+    else:
+        sel, num_lanes = select_lanes(pieces, poses, config.radius, config.max_lanes)
+        lane_f, lanes_mask = sel[:, : int(num_lanes.max(initial=0))].astype(np.int32), None
     return AgentSamples(
         rows=rows, history=history, history_mask=mask[rows], future=future.astype(dtype, copy=False),
         future_mask=future_mask, neighbors=neighbors, neighbors_mask=nb_mask, neighbor_rows=nb,
         neighbor_type=np.where(nb >= 0, s.object_type[g], -1).astype(np.int8), num_neighbors=nn,
-        lanes=lanes, lanes_mask=lanes_mask, num_lanes=num_lanes,
+        lanes=lane_f, lanes_mask=lanes_mask, num_lanes=num_lanes,
         agent_type=s.object_type[rows], world_from_agent=world_from_agent(poses))
 
 

@@ -2,8 +2,8 @@
 
 Items are `SceneGraphItem`s (collate with `collate_scene_graphs`); like the other datasets of
 `wm_bench.data.dataset` it reads each scenario once at construction (to fix the time base and
-to drop scenarios with no track at the last observed frame) and keeps extracted samples in a
-bounded LRU cache. Lane vectors and lane nodes are cached per map by the data API itself.
+to drop scenarios with no track at the last observed frame; a store keeps that index for next
+time) and keeps extracted samples in a bounded LRU cache. Lane vectors and lane nodes are cached per map by the data API itself.
 """
 
 from __future__ import annotations
@@ -24,15 +24,17 @@ class SceneGraphDataset(_PerScenarioDataset):
         mode: "train" | "eval_focal" | "eval_all": which agents a sample marks `scored`.
         obs_len, fut_len: frames of history / future; None = the store's (must then be uniform).
         cache_size: scenarios whose samples are kept (LRU).
+        cache_shards: keep samples by shard instead, this many shards (for the two-level shuffle).
         **config: `SceneGraphConfig` fields (lane_radius, max_agents, observed_only, lane_nodes, ...).
     """
 
     def __init__(self, source: ScenarioSource, split: str | None = "train", mode: str = "train",
-                 obs_len: int | None = None, fut_len: int | None = None, cache_size: int = 32, **config: Any) -> None:
+                 obs_len: int | None = None, fut_len: int | None = None, cache_size: int = 32,
+                 cache_shards: int | None = None, **config: Any) -> None:
         if mode not in MODES:
             raise ValueError(f"mode {mode!r} is not one of {MODES}")
         cfg = SceneGraphConfig(**config)
-        super().__init__(source, split, cfg, obs_len, fut_len, cache_size)  # type: ignore[arg-type]
+        super().__init__(source, split, cfg, obs_len, fut_len, cache_size, cache_shards)  # type: ignore[arg-type]
         self.mode = mode
         self._keep_present_scenarios()
 

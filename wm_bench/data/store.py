@@ -8,6 +8,8 @@ Layout of a store folder::
     shards/<name>/routes.parquet        one row per track
     shards/<name>/sim_states.parquet    (generated data only) one row per simulator agent
     maps/<map_id>/<table>.parquet       lane graph tables (lanes, areas, walk lines)
+    index/<kind>-<key>.npz              saved indexes (scenario ids, dataset samples), not in the
+                                        manifest; keyed by the shards' checksums (`sample_index`)
 
 A shard is written completely (every file atomically, verified against its hash) before the
 manifest names it, and the manifest itself is replaced atomically under a lock, so a store is
@@ -24,6 +26,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator, Sequence
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
@@ -31,6 +34,7 @@ import pyarrow.parquet as pq
 from wm_bench.data.maps.lane_graph import LaneGraph
 from wm_bench.data.parquet_io import (SCHEMA_VERSION, FileInfo, read_table_checked, sha256_file,
                                       write_bytes_atomic, write_table_atomic)
+from wm_bench.data.sample_index import index_key, index_path, load_index, save_index
 from wm_bench.data.scenario import Scenario, SimState
 from wm_bench.data.schema import (CROSSING_COLUMNS, ROUTE_COLUMNS, SCENARIO_COLUMNS, SIM_STATE_COLUMNS,
                                   TRACK_COLUMNS, TRACK_DICT_COLUMNS, ShardArrays, scenarios_to_tables, sim_states_from_table)
@@ -147,16 +151,39 @@ class ScenarioStore:
         self._maps: dict[str, LaneGraph] = {}
         self._index: dict[str, tuple[str, int]] = {}
         self._split_of: dict[str, str] = {}
-        for shard in sorted(self.manifest["shards"]):
+        ids = self._id_table()
+        shard_names = ids["shards"].tolist()
+        for sid, code, row, split in zip(ids["ids"].tolist(), ids["shard"].tolist(), ids["row"].tolist(),
+                                         ids["split"].tolist()):
+            if sid in self._index:
+                raise ValidationError(f"scenario id {sid!r} also in shard {self._index[sid][0]!r}",
+                                      file=self._path(shard_names[code], "scenarios"), field="scenario_id", row=row,
+                                      expected="ids unique across the store")
+            self._index[sid] = (shard_names[code], row)
+            self._split_of[sid] = split
+
+    def _id_table(self) -> dict[str, np.ndarray]:
+        """Every scenario's id, shard, row and split: read from each shard's scenarios table, once per
+        set of shards (kept beside the manifest like the datasets' sample index)."""
+        path = index_path(self.root, "ids", index_key(self.manifest, "ids", {}))
+        saved = load_index(path)
+        if saved is not None:
+            return saved
+        shards = sorted(self.manifest["shards"])
+        ids, code, row, split = [], [], [], []
+        for k, shard in enumerate(shards):
             table = self._read(shard, "scenarios", columns={"scenario_id": pa.string(), "split": pa.string()})
-            for i, (sid, split) in enumerate(zip(table.column("scenario_id").to_pylist(),
-                                                 table.column("split").to_pylist())):
-                if sid in self._index:
-                    raise ValidationError(f"scenario id {sid!r} also in shard {self._index[sid][0]!r}",
-                                          file=self._path(shard, "scenarios"), field="scenario_id", row=i,
-                                          expected="ids unique across the store")
-                self._index[sid] = (shard, i)
-                self._split_of[sid] = split
+            got = table.column("scenario_id").to_pylist()
+            ids += got
+            split += table.column("split").to_pylist()
+            code += [k] * len(got)
+            row += range(len(got))
+        arrays = {"ids": np.asarray(ids, dtype=str), "shards": np.asarray(shards, dtype=str),
+                  "shard": np.asarray(code, np.int32), "row": np.asarray(row, np.int32),
+                  "split": np.asarray(split, dtype=str)}
+        if len(set(ids)) == len(ids):  # a store with duplicate ids raises below, and keeps no index
+            save_index(path, arrays)
+        return arrays
 
     def __len__(self) -> int:
         return len(self._index)
@@ -194,6 +221,10 @@ class ScenarioStore:
 
     def split_of(self, scenario_id: str) -> str:
         return self._split_of[scenario_id]
+
+    def shard_of(self, scenario_id: str) -> str:
+        """The shard a scenario is stored in (what a shard-aware sampler groups by)."""
+        return self._index[scenario_id][0]
 
     def load(self, scenario_id: str) -> Scenario:
         try:

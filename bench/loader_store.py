@@ -1,0 +1,159 @@
+"""Loader figures on a real store (``python bench/loader.py --store DIR``): index time, samples/s and
+peak memory of the plain random shuffle and of the two-level shuffle, with 0 and 2 workers.
+
+Each configuration runs in a fresh subprocess, so its peak memory (VmHWM of the main process and of
+each worker) is its own. Settings are the bench's: agent-centric training samples, lanes within 50 m,
+32 neighbours, 128 lanes, batch 64. num_workers=0 runs pinned to one core with one torch thread;
+2 workers get both cores (they extract and collate; the main process only receives batches).
+
+Memory "does not grow with the store's size" is shown by running the two-level loader also on a
+sub-store holding every `--fraction`-th shard (hard links to the same files, its own manifest).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+BATCH, RADIUS, MAX_NEIGHBORS, MAX_LANES = 64, 50.0, 32, 128
+
+
+def _hwm_mb(pid: int) -> float | None:
+    """Peak resident memory of a live process (Linux VmHWM), MB."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        return None
+    return None
+
+
+def run_one(store: str, sampler: str, workers: int, batches: int, seconds: float, group_shards: int) -> dict:
+    """One configuration, in this process: returns its figures."""
+    import numpy as np
+    import torch
+    from torch.utils.data import DataLoader, RandomSampler
+
+    from wm_bench.data.batch import collate_agents
+    from wm_bench.data.dataset import AgentDataset, seed_worker
+    from wm_bench.data.shuffle import ResumableLoader, TwoLevelBatchSampler
+    from wm_bench.data.store import ScenarioStore
+
+    torch.set_num_threads(1)
+    if workers == 0 and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[-1]})
+    t0 = time.perf_counter()
+    shards = group_shards + 1 if sampler == "two_level" else 64
+    st = ScenarioStore(store, cache_shards=shards)
+    ds = AgentDataset(st, "train", radius=RADIUS, max_neighbors=MAX_NEIGHBORS, max_lanes=MAX_LANES,
+                      cache_shards=shards if sampler == "two_level" else None)
+    t_index = time.perf_counter() - t0
+    common = {"num_workers": workers, "collate_fn": collate_agents, "persistent_workers": workers > 0,
+              "worker_init_fn": seed_worker if workers > 0 else None}
+    if sampler == "two_level":
+        loader = ResumableLoader(ds, batch_sampler=TwoLevelBatchSampler(ds.sample_shard, BATCH, seed=0,
+                                                                        group_shards=group_shards,
+                                                                        streams=max(1, workers)), **common)
+    else:
+        loader = DataLoader(ds, batch_size=BATCH, sampler=RandomSampler(ds, generator=torch.Generator().manual_seed(0)),
+                            **common)
+    it = iter(loader)
+    warm = 20 if sampler == "two_level" else 2
+    for _ in range(warm):
+        next(it)
+    pids = [w.pid for w in getattr(it, "_workers", [])]
+    n, k, t = 0, 0, time.perf_counter()
+    rss_track = []
+    while k < batches and time.perf_counter() - t < seconds:
+        n += next(it).batch_size
+        k += 1
+        if k % max(1, batches // 8) == 0:
+            rss_track.append(round(sum(_hwm_mb(p) or 0 for p in [os.getpid(), *pids]), 1))
+    dt = time.perf_counter() - t
+    peak = {"main_mb": round(_hwm_mb(os.getpid()) or 0, 1),
+            "workers_mb": [round(_hwm_mb(p) or 0, 1) for p in pids]}
+    peak["total_mb"] = round(peak["main_mb"] + sum(peak["workers_mb"]), 1)
+    del it
+    return {"sampler": sampler, "workers": workers, "group_shards": group_shards if sampler == "two_level" else None,
+            "samples_per_s": round(n / dt, 1), "samples_timed": n, "batches_timed": k, "seconds_timed": round(dt, 1),
+            "index_s": round(t_index, 2), "index_file": str(ds.index_file) if ds.index_file else None,
+            "samples": len(ds), "scenarios": len(ds.scenario_ids), "shards": len(st.shard_names()),
+            "peak_memory": peak, "peak_total_mb_during_run": rss_track, "numpy": np.__version__}
+
+
+def substore(store: Path, out: Path, every: int) -> Path:
+    """A store of every `every`-th shard of `store` (hard links; its own manifest)."""
+    man = json.loads((store / "manifest.json").read_text())
+    keep = sorted(man["shards"])[::every]
+    if out.exists():
+        shutil.rmtree(out)
+    for rel in ["maps"] + [f"shards/{s}" for s in keep]:
+        shutil.copytree(store / rel, out / rel, copy_function=os.link)
+    man["shards"] = {s: man["shards"][s] for s in keep}
+    (out / "manifest.json").write_text(json.dumps(man, indent=1, sort_keys=True) + "\n")
+    return out
+
+
+def _child(store: Path, sampler: str, workers: int, batches: int, seconds: float, group: int) -> dict:
+    code = ("import json, sys; sys.path.insert(0, %r); from loader_store import run_one; "
+            "print('RESULT ' + json.dumps(run_one(%r, %r, %d, %d, %f, %d)))"
+            % (str(Path(__file__).parent), str(store), sampler, workers, batches, seconds, group))
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+           "NUMBA_NUM_THREADS": "1"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    if out.returncode:
+        raise RuntimeError(f"{sampler}/{workers} workers failed:\n{out.stderr[-3000:]}")
+    line = next(ln for ln in out.stdout.splitlines() if ln.startswith("RESULT "))
+    result = json.loads(line[len("RESULT "):])
+    print(json.dumps(result), flush=True)
+    return result
+
+
+def main_store(store: Path, out: Path, batches: int, plain_seconds: float, group: int, fraction: int,
+               machine: dict) -> dict:
+    """Every configuration on `store` (module doc); writes and returns the JSON."""
+    store = store.resolve()
+    index_dir = store / "index"
+    built = None
+    if index_dir.exists():
+        shutil.rmtree(index_dir)  # time the first build too
+    first = _child(store, "two_level", 0, batches, 1e9, group)
+    built = first["index_s"]
+    runs = [first, _child(store, "two_level", 0, batches, 1e9, group), _child(store, "two_level", 2, batches, 1e9, group),
+            _child(store, "plain", 0, 10**6, plain_seconds, group)]
+    small = None
+    if fraction > 1:
+        sub = substore(store, store.parent / f".{store.name}_every{fraction}", fraction)
+        try:
+            _child(sub, "two_level", 0, 5, 1e9, group)  # its index
+            small = _child(sub, "two_level", 0, batches, 1e9, group)
+        finally:
+            shutil.rmtree(sub)
+    two0, two0b, two2, plain = runs
+    result = {
+        "store": str(store), "samples": two0["samples"], "scenarios": two0["scenarios"], "shards": two0["shards"],
+        "index_build_s": built, "index_read_s": two0b["index_s"],
+        "two_level_0_workers_samples_per_s": [two0["samples_per_s"], two0b["samples_per_s"]],
+        "two_level_2_workers_samples_per_s": two2["samples_per_s"],
+        "workers_2_over_0": round(two2["samples_per_s"] / max(two0["samples_per_s"], two0b["samples_per_s"]), 2),
+        "plain_shuffle_samples_per_s": plain["samples_per_s"],
+        "peak_memory_mb": {"two_level_0_workers": two0b["peak_memory"]["total_mb"],
+                           "two_level_2_workers": two2["peak_memory"]["total_mb"],
+                           "plain_0_workers": plain["peak_memory"]["total_mb"],
+                           f"two_level_0_workers_on_1/{fraction}_of_the_shards": small and small["peak_memory"]["total_mb"]},
+        "targets": {"samples_per_s_0_workers": 5000, "workers_2_over_0": 1.6, "index_s": 10, "peak_memory_mb": 1024},
+        "config": {"batch_size": BATCH, "radius_m": RADIUS, "max_neighbors": MAX_NEIGHBORS, "max_lanes": MAX_LANES,
+                   "group_shards": group, "batches_timed": batches, "plain_seconds": plain_seconds},
+        "runs": runs + ([small] if small else []), "machine": machine,
+    }
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=1) + "\n")
+    print(json.dumps({k: v for k, v in result.items() if k not in ("runs", "machine")}, indent=1))
+    print(f"wrote {out}")
+    return result

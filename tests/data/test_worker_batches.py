@@ -1,0 +1,113 @@
+"""Batches through workers' shared ring buffers: the same batches as without workers, nothing shared."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from wm_bench.data.batch import AgentBatch, collate_agents
+from wm_bench.data.dataset import AgentDataset, seed_worker
+from wm_bench.data.shuffle import ResumableLoader, TwoLevelBatchSampler
+from wm_bench.data.store import ScenarioStore, StoreWriter
+from wm_bench.data.synthetic import synthetic_scenarios, toy_lane_graph
+from wm_bench.data.worker_batches import BatchLoader, PackingCollate, _Ring, pack, unpack
+
+
+def _equal(a, b) -> None:
+    assert type(a) is type(b)
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, torch.Tensor):
+            assert x.dtype == y.dtype and x.shape == y.shape and torch.equal(x, y), f.name
+        else:
+            assert x == y, f.name
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    graph = toy_lane_graph()
+    root = tmp_path_factory.mktemp("wb_store")
+    w = StoreWriter(root)
+    w.write_map(graph)
+    for k in range(4):
+        w.write_shard(f"s{k}", synthetic_scenarios(graph, 4, 30 + k, num_agents=8, split="train", id_prefix=f"s{k}"))
+    return root
+
+
+def test_pack_and_unpack_give_back_the_batch_as_its_own_tensors(store):
+    ds = AgentDataset(ScenarioStore(store), "train")
+    batch = collate_agents(ds.__getitems__(list(range(12))))
+    ring = _Ring(2)
+    packed = pack(batch, ring)
+    assert packed.buffer is not None and packed.buffer.is_shared()
+    back = unpack(packed, packed.buffer)
+    _equal(back, batch)
+    assert isinstance(back, AgentBatch) and back.batch_size == 12
+    # the copy owns its memory: the worker refilling the slot does not touch it
+    packed.buffer.zero_()
+    _equal(back, batch)
+    again = pack(batch, ring)
+    assert again.slot == 1 and again.buffer is not None  # second slot, first use
+    third = pack(batch, ring)
+    assert third.slot == 0 and third.buffer is None  # a slot the main process already holds
+
+
+def test_nested_and_odd_fields_survive():
+    @dataclasses.dataclass(frozen=True)
+    class Inner:
+        a: torch.Tensor
+        ids: tuple[str, ...]
+
+    @dataclasses.dataclass(frozen=True)
+    class Outer:
+        x: torch.Tensor
+        inner: Inner
+        maybe: Inner | None
+        many: tuple[torch.Tensor, ...]
+        flag: torch.Tensor
+
+    o = Outer(torch.arange(7, dtype=torch.float64).reshape(7, 1), Inner(torch.ones(3, dtype=torch.int8), ("a", "b")),
+              None, (torch.zeros(0), torch.tensor([1.5])), torch.tensor([True, False]))
+    p = pack(o, _Ring(1))
+    back = unpack(p, p.buffer)
+    assert back.maybe is None and back.inner.ids == ("a", "b") and back.flag.dtype == torch.bool
+    assert torch.equal(back.x, o.x) and torch.equal(back.inner.a, o.inner.a) and torch.equal(back.many[1], o.many[1])
+    assert back.many[0].shape == (0,)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_workers_give_the_batches_the_main_process_gives(store, workers):
+    ds = AgentDataset(ScenarioStore(store, cache_shards=3), "train", cache_shards=3)
+
+    def loader(n: int) -> ResumableLoader:
+        sampler = TwoLevelBatchSampler(ds.sample_shard, 5, seed=1, group_shards=2, streams=workers)
+        return ResumableLoader(ds, batch_sampler=sampler, collate_fn=collate_agents, num_workers=n,
+                               persistent_workers=n > 0, worker_init_fn=seed_worker if n else None,
+                               prefetch_factor=1 if n else None)
+
+    alone = list(loader(0))
+    through = loader(workers)
+    assert isinstance(through.collate_fn, PackingCollate)
+    for epoch in range(2):  # the rings go round several times, and persist across epochs
+        got = list(through)
+        assert len(got) == len(alone) > 3 * (1 + 2) * workers
+        for a, b in zip(alone, got):
+            _equal(a, b)
+            assert not b.history.is_shared()
+    # batches held by the caller are never overwritten by later ones
+    held = list(through)
+    for a, b in zip(alone, held):
+        _equal(a, b)
+
+
+def test_pinned_loaders_and_plain_ones_are_left_to_torch(store):
+    ds = AgentDataset(ScenarioStore(store), "train")
+    assert not isinstance(BatchLoader(ds, batch_size=4, collate_fn=collate_agents).collate_fn, PackingCollate)
+    pinned = BatchLoader(ds, batch_size=4, collate_fn=collate_agents, num_workers=1, pin_memory=True)
+    assert not isinstance(pinned.collate_fn, PackingCollate)
+    plain = BatchLoader(ds, batch_size=4, collate_fn=collate_agents, num_workers=1)
+    first = next(iter(plain))
+    np.testing.assert_array_equal(first.history.numpy(), collate_agents(ds.__getitems__([0, 1, 2, 3])).history.numpy())

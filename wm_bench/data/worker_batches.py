@@ -1,0 +1,205 @@
+"""Batches from DataLoader workers through a ring of reused shared buffers.
+
+A worker hands a batch to the main process by moving every tensor's storage into a fresh shared-
+memory segment and passing one file descriptor per tensor. An `AgentBatch` has 14 tensors; on
+this machine that made one worker deliver 2,540 samples/s where the main process alone extracted
+5,800 (numpy arrays pickled through the worker's pipe were slower still: the pipe moves 64 KB at a
+time). Most of the cost is the fresh segments: creating them and faulting in their pages.
+
+So a worker copies all of a batch's CPU tensors into one buffer of a small ring of shared buffers
+that it keeps (`pack`), and the main process copies the batch out into an ordinary tensor as soon
+as it arrives (`unpack`, one copy of the region), before anything else can hold it. The ring is
+long enough for that: a DataLoader keeps at most `prefetch_factor` batches per worker dispatched
+beyond the one it is returning, dealing indices round-robin, so a worker's ring of
+`prefetch_factor + 2` buffers never overwrites a batch the main process has not copied yet. A
+buffer crosses (as a file descriptor) only the first time its slot is used; later batches name
+the slot, and the main process keeps the buffers it was sent.
+`BatchLoader` does all this when it has workers and is not pinning memory (pinned batches go
+torch's way).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import uuid
+from collections import OrderedDict
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import torch
+from torch.utils.data import DataLoader, get_worker_info
+
+_ALIGN = 64  # every tensor starts on a 64-byte boundary of the buffer (any dtype's view is aligned)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Tensor:
+    """Where a tensor lies in the buffer."""
+
+    offset: int
+    dtype: torch.dtype
+    shape: tuple[int, ...]
+
+
+@dataclasses.dataclass(frozen=True)
+class _Object:
+    cls: type
+    fields: dict[str, Any]
+
+
+@dataclasses.dataclass(frozen=True)
+class Packed:
+    """A batch whose CPU tensors were copied into buffer `slot` of ring `ring` (`pack`); the buffer
+    itself crosses only the first time that slot is used (or after it grew), so later batches
+    cost no file descriptor at all."""
+
+    structure: Any
+    ring: str
+    slot: int
+    nbytes: int
+    buffer: torch.Tensor | None
+
+
+def _plain(obj: tuple | list) -> bool:
+    """Only strings and numbers in it (ids): nothing to walk into."""
+    return all(type(x) in _ATOMS for x in obj)
+
+
+_ATOMS = (str, int, float, bool, type(None))
+
+
+def _walk(obj: Any, tensor: Callable[[Any], Any], marker: type) -> Any:
+    """`obj` with each leaf of type `marker` replaced by tensor(leaf), through dataclasses (as
+    `_Object`), named and plain tuples, lists and dicts."""
+    if type(obj) in _ATOMS:
+        return obj
+    if isinstance(obj, marker):
+        return tensor(obj)
+    if isinstance(obj, _Object):
+        return _Object(obj.cls, {k: _walk(v, tensor, marker) for k, v in obj.fields.items()})
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return _Object(type(obj), {f.name: _walk(getattr(obj, f.name), tensor, marker) for f in dataclasses.fields(obj)})
+    if isinstance(obj, tuple) and hasattr(obj, "_fields"):
+        return type(obj)(*(_walk(x, tensor, marker) for x in obj))
+    if isinstance(obj, (tuple, list)):
+        return obj if _plain(obj) else type(obj)(_walk(x, tensor, marker) for x in obj)
+    if isinstance(obj, dict):
+        return {k: _walk(v, tensor, marker) for k, v in obj.items()}
+    return obj
+
+
+def pack(batch: Any, ring: _Ring) -> Packed:
+    """Copy every CPU tensor of `batch` into the ring's next buffer (module doc)."""
+    slots: list[tuple[torch.Tensor, _Tensor]] = []
+    end = 0
+
+    def place(t: torch.Tensor) -> Any:
+        nonlocal end
+        if t.device.type != "cpu" or t.requires_grad:
+            return t  # left to torch's own transfer
+        slots.append((t, _Tensor(end, t.dtype, tuple(t.shape))))
+        end += -(-t.numel() * t.element_size() // _ALIGN) * _ALIGN
+        return slots[-1][1]
+
+    structure = _walk(batch, place, torch.Tensor)
+    slot, buffer, fresh = ring.next(end)
+    for t, where in slots:
+        _view(buffer, where).copy_(t)
+    return Packed(structure, ring.token, slot, end, buffer if fresh else None)
+
+
+class _Ring:
+    """A worker's shared buffers, used in turn; one is replaced by a quarter larger when a batch
+    needs more."""
+
+    def __init__(self, size: int) -> None:
+        self.buffers: list[torch.Tensor | None] = [None] * size
+        self.count = 0
+        self.token = uuid.uuid4().hex  # tells a restarted worker's ring from its predecessor's
+
+    def next(self, nbytes: int) -> tuple[int, torch.Tensor, bool]:
+        """(slot, its buffer, whether the main process has not seen this buffer yet)."""
+        k = self.count % len(self.buffers)
+        self.count += 1
+        buf, fresh = self.buffers[k], False
+        if buf is None or buf.numel() < nbytes:
+            size = max(nbytes + nbytes // 4, 1)
+            buf = self.buffers[k] = torch.empty(0, dtype=torch.uint8).set_(torch.UntypedStorage._new_shared(size))
+            fresh = True
+        return k, buf, fresh
+
+
+def _view(buffer: torch.Tensor, where: _Tensor) -> torch.Tensor:
+    n = where.dtype.itemsize
+    for d in where.shape:
+        n *= d
+    return buffer[where.offset : where.offset + n].view(where.dtype).view(where.shape)
+
+
+def _rebuild(obj: Any) -> Any:
+    if type(obj) in _ATOMS:
+        return obj
+    if isinstance(obj, _Object):
+        new = obj.cls.__new__(obj.cls)
+        for k, v in obj.fields.items():  # frozen dataclasses: set the fields as their __init__ would
+            object.__setattr__(new, k, _rebuild(v))
+        return new
+    if isinstance(obj, tuple) and hasattr(obj, "_fields"):
+        return type(obj)(*(_rebuild(x) for x in obj))
+    if isinstance(obj, (tuple, list)):
+        return obj if _plain(obj) else type(obj)(_rebuild(x) for x in obj)
+    if isinstance(obj, dict):
+        return {k: _rebuild(v) for k, v in obj.items()}
+    return obj
+
+
+def unpack(packed: Packed, buffer: torch.Tensor) -> Any:
+    """The batch `pack` was given, copied out of its shared buffer (which the worker will reuse):
+    one copy of the whole region, the tensors views of that copy."""
+    copy = buffer[: packed.nbytes].clone()
+    return _rebuild(_walk(packed.structure, lambda w: _view(copy, w), _Tensor))
+
+
+class PackingCollate:
+    """A collate function that packs its batch into a ring of `ring` buffers when it runs in a
+    DataLoader worker (each worker process has its own copy, hence its own ring)."""
+
+    def __init__(self, collate: Callable[[list[Any]], Any], ring: int) -> None:
+        self.collate, self.ring_size = collate, ring
+        self._ring: _Ring | None = None
+
+    def __call__(self, items: list[Any]) -> Any:
+        batch = self.collate(items)
+        if get_worker_info() is None:
+            return batch
+        if self._ring is None:
+            self._ring = _Ring(self.ring_size)
+        return pack(batch, self._ring)
+
+    def __getstate__(self) -> dict:  # a spawned worker starts with a ring of its own
+        return {"collate": self.collate, "ring_size": self.ring_size, "_ring": None}
+
+
+class BatchLoader(DataLoader):
+    """A DataLoader whose workers send batches through reused shared buffers (module doc)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._packing = self.num_workers > 0 and not self.pin_memory and not isinstance(self.collate_fn, PackingCollate)
+        if self._packing:
+            self.collate_fn = PackingCollate(self.collate_fn, ring=int(self.prefetch_factor) + 2)
+        # The workers' ring buffers by (ring, slot); rings of workers that were replaced age out.
+        self._buffers: OrderedDict[tuple[str, int], torch.Tensor] = OrderedDict()
+        self._keep = 2 * (int(self.prefetch_factor or 0) + 2) * max(self.num_workers, 1)
+
+    def __iter__(self) -> Iterator[Any]:
+        for batch in super().__iter__():
+            if isinstance(batch, Packed):
+                key = (batch.ring, batch.slot)
+                if batch.buffer is not None:
+                    self._buffers[key] = batch.buffer
+                    while len(self._buffers) > self._keep:
+                        self._buffers.popitem(last=False)
+                self._buffers.move_to_end(key)
+                batch = unpack(batch, self._buffers[key])
+            yield batch
