@@ -1,7 +1,8 @@
 """Generate a scenario store by simulation: ``python generate.py data=demo`` (see conf/generate.yaml).
 
 Episodes run in shards on the executor (``exec=local`` processes or ``exec=ray``); a killed run
-continues where it stopped when the same command is run again.
+continues where it stopped when the same command is run again, and the same command with a larger
+``data.num_episodes`` grows the store (to the bytes a run at that size would have written).
 """
 
 from __future__ import annotations

@@ -124,12 +124,22 @@ class ScenarioDataModule(pl.LightningDataModule):
         common = {"num_workers": workers, "collate_fn": COLLATE[self.centric], "persistent_workers": workers > 0,
                   "pin_memory": self.pin_memory, "worker_init_fn": seed_worker if workers > 0 else None}
         if self.sampler == "two_level":
+            world = getattr(self.trainer, "world_size", 1) if self._trainer_attached() else 1
+            if world > 1:
+                raise ValueError(f"sampler two_level deals streams to workers, not to {world} DDP processes yet; "
+                                 "train with loader.sampler=grouped (Lightning then shards it per process)")
             batches = TwoLevelBatchSampler(ds.sample_shard, self.batch_size, shuffle=shuffle, seed=self.seed,
                                            group_shards=self.group_shards, streams=max(1, workers))
             return ResumableLoader(ds, batch_sampler=batches, **common)
         sampler = ScenarioGroupedSampler(ds.sample_scenario, shuffle=shuffle, seed=self.seed,
                                          window=self.shuffle_window)
         return BatchLoader(ds, batch_size=self.batch_size, sampler=sampler, **common)
+
+    def _trainer_attached(self) -> bool:
+        try:
+            return self.trainer is not None
+        except RuntimeError:  # Lightning raises when no trainer is attached
+            return False
 
     def train_dataloader(self) -> DataLoader:
         return self._loader("train", shuffle=True)

@@ -120,6 +120,14 @@ class StoreWriter:
         self._update("shards", name, entry)
         return entry
 
+    def drop_shard(self, name: str) -> None:
+        """Unlist a shard (its files stay until a shard of that name is written again); for a
+        generation that grows and must rewrite its last, partial shard."""
+        with self._locked():
+            man = read_manifest(self.root)
+            if man["shards"].pop(name, None) is not None:
+                self._write_manifest(man)
+
     def write_map(self, graph: LaneGraph) -> dict:
         """Write a lane graph's tables under maps/<map_id>/ and register them."""
         from wm_bench.data.maps.tables import lane_graph_to_tables

@@ -33,9 +33,11 @@ def tiny() -> GenerateConfig:
 
 
 def digest(root: Path) -> dict[str, str]:
-    """sha256 of every file of a store (the lock file is empty and irrelevant)."""
+    """sha256 of every file of a store (the lock file is empty and irrelevant; index/ holds caches
+    that readers write when they open the store)."""
     return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file() and p.name != ".manifest.lock"}
+            for p in sorted(root.rglob("*"))
+            if p.is_file() and p.name != ".manifest.lock" and p.relative_to(root).parts[0] != "index"}
 
 
 @pytest.fixture(scope="module")
@@ -103,6 +105,29 @@ def test_continuing_with_another_config_is_refused(tiny: GenerateConfig, referen
     fewer_cars = dataclasses.replace(tiny, sim={"num_cars": 3})
     with pytest.raises(ValueError, match=r"differs in \['sim', 'sim_params_sha256'\].*conf/sim"):
         generate(fewer_cars, root, progress=False)
+
+
+def test_a_store_grows_to_the_bytes_of_the_larger_store(tiny: GenerateConfig, tmp_path: Path) -> None:
+    # sizes that leave the old last shard partial, so growing must rewrite it
+    per = tiny.episodes_per_shard
+    small = dataclasses.replace(tiny, num_episodes=per + 1)
+    large = dataclasses.replace(small, num_episodes=2 * per + 1)
+    fresh = tmp_path / "fresh"
+    generate(large, fresh, progress=False)
+    root = tmp_path / "grown"
+    generate(small, root, progress=False)
+    ScenarioStore(root)  # a reader's saved index must not get in the way
+    before = digest(root)
+    grown = generate(large, root, progress=False)
+    assert grown.written == large.num_shards - 1  # the partial shard again, and the new ones
+    assert digest(root) == digest(fresh)
+    assert before["shards/tiny-00000/tracks.parquet"] == digest(fresh)["shards/tiny-00000/tracks.parquet"]
+    assert ScenarioStore(root).verify() == []
+    with pytest.raises(ValueError, match=r"grows but does not shrink \(it has 7 episodes\)".replace("7", str(2 * per + 1))):
+        generate(small, root, progress=False)
+    other = dataclasses.replace(large, num_episodes=3 * per, collect=dataclasses.replace(large.collect, run_seed=5))
+    with pytest.raises(ValueError, match=r"differs in \['collect', 'num_episodes'\]"):
+        generate(other, root, progress=False)
 
 
 def test_a_key_added_to_the_config_later_reads_as_its_default(tiny: GenerateConfig, tmp_path: Path) -> None:

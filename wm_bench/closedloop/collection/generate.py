@@ -7,7 +7,12 @@ bytes, and a killed run continued skips the shards the manifest already lists an
 same store as an uninterrupted one. The maps are written to the store first and the workers
 simulate on the stored maps, the very graphs the closed loop later resumes on. The run's config is
 kept in ``generation.json`` beside the manifest, with a digest of the simulator parameters it
-resolves to; continuing with a different config or changed parameters is an error.
+resolves to; continuing with a different config or changed parameters is an error, except a
+larger `num_episodes`: the store then grows. Episode e's content and split do not depend on the
+run's size, so growing only adds shards, after rewriting the old last shard when it was partial
+(its episodes then fill up to `episodes_per_shard`); the shards, the manifest and generation.json
+end as a store generated at the larger size from the start would have them (bytes; only the
+caches beside them, `index/` and stats written later, may differ).
 """
 
 from __future__ import annotations
@@ -168,22 +173,30 @@ def _with_defaults(have: dict, default: Mapping[str, Any]) -> dict:
     return out
 
 
-def check_config(root: Path, cfg: GenerateConfig, sim_params_sha256: str) -> None:
+def check_config(root: Path, cfg: GenerateConfig, sim_params_sha256: str) -> int | None:
     """Record the run's config (and a digest of the simulator parameters it resolves to) in the
-    store, or check that they match the ones recorded there."""
+    store, or check that they match the ones recorded there. Returns the recorded `num_episodes`
+    when this run grows the store (the only difference allowed), else None."""
     path = root / CONFIG_FILE
     want = {**cfg.to_dict(), "sim_params_sha256": sim_params_sha256}
+    grown = None
     if path.exists():
         # Keys added to the config since the store was written compare as their defaults.
         defaults = json.loads(json.dumps({"collect": dataclasses.asdict(CollectConfig())}))
         have = _with_defaults(check_generation(json.loads(path.read_text()), str(path)), defaults)
-        if have != want:
-            diff = sorted(k for k in set(have) | set(want) if have.get(k) != want.get(k))
+        if have == want:
+            return None
+        diff = sorted(k for k in set(have) | set(want) if have.get(k) != want.get(k))
+        if diff != ["num_episodes"] or int(have["num_episodes"]) > cfg.num_episodes:
+            fewer = diff == ["num_episodes"]
             raise ValueError(f"{root} was generated with another config (differs in {diff}); "
-                             "use another data_root/store, or delete it to start over"
+                             + (f"a store grows but does not shrink (it has {have['num_episodes']} episodes); "
+                                if fewer else "")
+                             + "use another data_root/store, or delete it to start over"
                              + ("; the simulator parameters (conf/sim) changed" if "sim_params_sha256" in diff else ""))
-        return
+        grown = int(have["num_episodes"])
     write_bytes_atomic(path, (json.dumps(want, indent=1, sort_keys=True) + "\n").encode())
+    return grown
 
 
 @lru_cache(maxsize=8)
@@ -259,7 +272,10 @@ def generate(cfg: GenerateConfig, root: str | Path, executor: Any = None, *, max
     if cfg.collect.warmup_s > 0:
         steps_per_frame(cfg.collect.warmup_s, params.dt)
     writer = StoreWriter(root)
-    check_config(root, cfg, params_digest(params))
+    grown_from = check_config(root, cfg, params_digest(params))
+    if grown_from is not None and grown_from % cfg.episodes_per_shard:
+        # The old last shard was cut short by the old size: it is regenerated at its full length.
+        writer.drop_shard(cfg.shard_name(grown_from // cfg.episodes_per_shard))
     man = read_manifest(root)
     for spec, map_id in zip(cfg.maps, map_ids):
         if map_id not in man["maps"]:
