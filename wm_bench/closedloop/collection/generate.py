@@ -134,7 +134,8 @@ class GenerateSummary:
 
 
 def locate_map(spec: str, map_dirs: Sequence[str]) -> tuple[str, Path | None]:
-    """(map id, file) of a map spec: a built-in name (file None), a path, or a name in `map_dirs`.
+    """(map id, file) of a map spec: a built-in name (file None), a path (a SUMO ``.net.xml``, or an
+    Argoverse 2 map archive ``log_map_archive_*.json``), or a name in `map_dirs`.
 
     Raises FileNotFoundError listing the places searched.
     """
@@ -142,6 +143,13 @@ def locate_map(spec: str, map_dirs: Sequence[str]) -> tuple[str, Path | None]:
 
     if spec in BUILTIN:
         return spec, None
+    if spec.endswith(".json"):
+        from wm_bench.data.importers.av2_map import av2_archive_map_id
+
+        path = Path(spec)
+        if not path.is_file():
+            raise FileNotFoundError(f"map {spec!r}: no such Argoverse 2 map archive")
+        return av2_archive_map_id(path), path.resolve()
     cands = [Path(spec)] if spec.endswith((".xml", ".xml.gz")) else []
     for d in map_dirs:
         for base in (Path.cwd(), *([CHECKOUT_ROOT] if (CHECKOUT_ROOT / "pyproject.toml").is_file() else [])):
@@ -159,7 +167,13 @@ def load_map(spec: str, map_dirs: Sequence[str]) -> LaneGraph:
     from wm_bench.data.maps.sumo import read_sumo_net
 
     map_id, path = locate_map(spec, map_dirs)
-    return builtin_map(spec) if path is None else read_sumo_net(path, map_id)
+    if path is None:
+        return builtin_map(spec)
+    if path.suffix == ".json":
+        from wm_bench.data.importers.av2_map import read_av2_map
+
+        return read_av2_map(path, map_id)
+    return read_sumo_net(path, map_id)
 
 
 def _with_defaults(have: dict, default: Mapping[str, Any]) -> dict:

@@ -1,0 +1,56 @@
+"""Maps from other sources as simulation maps: generation, the store round trip and a closed loop."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from wm_bench.closedloop.collection.generate import GenerateConfig, generate, locate_map
+from wm_bench.closedloop.runner import register_resolvers, run_closed_loop, run_config
+from wm_bench.conf import CONF_DIR
+from wm_bench.data.store import ScenarioStore
+from wm_bench.data.types import ObjectType
+
+register_resolvers()
+
+
+def _tiny(maps: list[str], episodes: int) -> GenerateConfig:
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):
+        cfg = compose("generate", overrides=["data=tiny"])
+    gen = GenerateConfig.from_dict(OmegaConf.to_container(cfg.data, resolve=True))
+    return dataclasses.replace(gen, maps=tuple(maps), num_episodes=episodes, episodes_per_shard=episodes)
+
+
+@pytest.fixture(scope="module")
+def av2_map(realdata: Path) -> Path:
+    (path,) = (realdata / "av2_sensor_annotations").glob("*/map/log_map_archive_*.json")
+    return path
+
+
+def test_an_argoverse2_map_archive_is_a_simulation_map(av2_map: Path, tmp_path_factory) -> None:
+    map_id, path = locate_map(str(av2_map), ())
+    assert map_id.startswith("av2_") and path == av2_map.resolve()
+    with pytest.raises(FileNotFoundError, match="Argoverse 2 map archive"):
+        locate_map(str(av2_map.with_name("missing.json")), ())
+    root = tmp_path_factory.mktemp("av2") / "store"
+    generate(_tiny([str(av2_map)], 3), root, progress=False)
+    store = ScenarioStore(root)
+    assert store.verify() == [] and store.map_ids() == [map_id] and len(store) >= 3
+    graph = store.map(map_id)
+    assert graph.num_lanes > 100 and not graph.crossing.is_empty  # its own crosswalks
+    types = np.concatenate([store.load(s).object_type for s in store.scenario_ids()])
+    # cars, cyclists and pedestrians: the walkers spawn on the space derived beside the drivable area
+    assert {ObjectType.VEHICLE, ObjectType.PEDESTRIAN} <= set(types.tolist())
+    split = max(store.splits(), key=lambda s: len(store.scenario_ids(s)))
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):
+        cfg = compose("closedloop", overrides=["planner=rvo", "model=cv", "ckpt=null", f"split={split}",
+                                               "max_episodes=1", "episode.time_limit=6.0"])
+    out = tmp_path_factory.mktemp("av2cl")
+    summary = run_closed_loop(run_config(OmegaConf.to_container(cfg, resolve=True)), root, out, progress=False)
+    assert summary["finished"] == 1 and summary["failed"] == []
+    assert list((out / "recordings").glob("*.rrd"))
