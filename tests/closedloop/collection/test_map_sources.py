@@ -7,9 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import shapely
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
+from tests._sumo_nets import build_crossroads
 from wm_bench.closedloop.collection.generate import GenerateConfig, generate, locate_map
 from wm_bench.closedloop.runner import register_resolvers, run_closed_loop, run_config
 from wm_bench.conf import CONF_DIR
@@ -19,11 +21,49 @@ from wm_bench.data.types import ObjectType
 register_resolvers()
 
 
-def _tiny(maps: list[str], episodes: int) -> GenerateConfig:
+def _tiny(maps: list[str], episodes: int, *overrides: str) -> GenerateConfig:
     with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):
-        cfg = compose("generate", overrides=["data=tiny"])
+        cfg = compose("generate", overrides=["data=tiny", *overrides])
     gen = GenerateConfig.from_dict(OmegaConf.to_container(cfg.data, resolve=True))
     return dataclasses.replace(gen, maps=tuple(maps), num_episodes=episodes, episodes_per_shard=episodes)
+
+
+def _pedestrian_points(store: ScenarioStore) -> np.ndarray:
+    """[n] shapely points of every valid pedestrian state of the store."""
+    pts = []
+    for sid in store.scenario_ids():
+        s = store.load(sid)
+        m = (s.object_type == ObjectType.PEDESTRIAN)[:, None] & s.valid
+        pts.append(shapely.points(s.x[m], s.y[m]))
+    return np.concatenate(pts)
+
+
+@pytest.mark.realdata
+def test_pedestrians_walk_the_sidewalk_lanes_of_ingolstadt_and_cross(realdata: Path, tmp_path: Path) -> None:
+    net = realdata / "sumo_nets" / "ingolstadt1.net.xml"
+    root = tmp_path / "store"
+    generate(_tiny([str(net)], 4, "data.episode_s=60"), root, progress=False)
+    store = ScenarioStore(root)
+    graph = store.map("ingolstadt1")
+    p = _pedestrian_points(store)
+    assert len(p) > 500  # they spawn (none did before the network's sidewalks were walked)
+    on_walk = shapely.contains(graph.sidewalk.buffer(0.3), p)
+    on_road = shapely.contains(graph.drivable, p)
+    assert on_walk.mean() > 0.9 and (on_walk | on_road).mean() > 0.99
+    assert on_road.sum() > 20  # and cross the road
+
+
+def test_pedestrians_use_a_networks_own_crossings(tmp_path: Path) -> None:
+    net = build_crossroads(tmp_path)
+    root = tmp_path / "store"
+    generate(_tiny([str(net)], 3, "data.episode_s=60", "+data.sim.ped_crossing=junctions",
+                   "+data.sim.num_peds=30"), root, progress=False)
+    store = ScenarioStore(root)
+    graph = store.map("crossroads")
+    p = _pedestrian_points(store)
+    on_crossing = shapely.contains(graph.crossing, p)
+    assert len(p) > 500 and on_crossing.sum() >= 5  # a crossing takes ~10 frames; walkers meet few of them
+    assert (shapely.contains(graph.sidewalk.buffer(0.3), p) | on_crossing).mean() > 0.99
 
 
 @pytest.fixture(scope="module")

@@ -6,6 +6,7 @@ import gzip
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 import shapely
 from _lane_checks import (
@@ -177,7 +178,13 @@ def test_pedestrian_infrastructure_is_kept(ped_net):
     # Sidewalk = 2 sidewalk lanes (93 x 2 m) + walking area (18 x 3 m) - their overlap (4 x 2 m with CE_0).
     assert graph.sidewalk.area == pytest.approx(2 * 93 * 2.0 + 18 * 3.0 - 4.0 * 2.0, rel=1e-9)
     assert shapely.intersection(graph.sidewalk, graph.drivable).area < 1e-9
-    assert len(graph.walk_line_offsets) - 1 == 3  # 2 sidewalk lanes + 1 crossing, nothing derived
+    own = read_sumo_net(ped_net, derive_pedestrian=False)
+    assert len(own.walk_line_offsets) - 1 == 3  # 2 sidewalk lanes + 1 crossing, nothing derived
+    # walked: rings inside the network's sidewalk area, and the crossing lane; no crossing derived
+    off, pts = graph.walk_line_offsets, graph.walk_lines
+    closed = [np.allclose(pts[off[w]], pts[off[w + 1] - 1]) for w in range(len(off) - 1)]
+    assert sum(closed) >= 1 and closed.count(False) == 1
+    assert graph.crossing.equals(own.crossing) and graph.sidewalk.equals(own.sidewalk)
     again = with_pedestrian_space(graph)  # explicit derivation keeps the SUMO crossing
     assert again.crossing.equals(graph.crossing)
     assert shapely.intersection(again.sidewalk, again.drivable).area < 1e-9

@@ -24,6 +24,13 @@ road union R = `LaneGraph.drivable` we derive, with B(r) = R.buffer(r):
 
 Junctions are found in the graph alone: connected groups of `is_intersection` lanes together with
 the road-lane ends that link into or out of them.
+
+Networks that model sidewalks as lanes (most SUMO networks converted from OpenStreetMap) keep
+their own pedestrian space instead (`with_network_sidewalks`): the sidewalk polygon is the
+network's (its sidewalk lanes and walking areas), the walk lines are closed rings traced
+`WALK_INSET` m inside that area (a sidewalk band gives a loop up one side and back the other, so
+walkers go both ways along it; the simulator walks pedestrians on rings), and the crossings are
+the network's crossing lanes, or, when it has none, derived at junctions by the rule above.
 """
 
 from __future__ import annotations
@@ -48,6 +55,7 @@ WALK_SPACING = 1.0  # m, resampling of walk lines
 MIN_WALK_RING = 2.0  # m, shorter rings are slivers
 MIN_SIDEWALK_AREA = 1.0  # m^2, smaller sidewalk pieces are slivers
 _QUAD_SEGS = 4  # arc resolution of buffers: 22.5 deg steps, ample at 1.5-2.5 m radii
+WALK_INSET = 0.5  # m, walk rings inside a network's own sidewalk area run this far from its edges
 
 
 def resample_polyline(points: np.ndarray, spacing: float = WALK_SPACING) -> np.ndarray:
@@ -175,3 +183,28 @@ def with_pedestrian_space(graph: LaneGraph, *, crossings: bool | None = None) ->
     w_off, w_pts = pack_csr(walk + cross_lines)
     return dataclasses.replace(graph, sidewalk=sidewalk, crossing=crossing,
                                walk_line_offsets=w_off, walk_lines=w_pts)
+
+
+def network_walk_rings(sidewalk: shapely.Geometry) -> list[np.ndarray]:
+    """Closed walk lines ([n, 2] each, ~1 m spacing) `WALK_INSET` m inside a sidewalk area; parts
+    narrower than twice the inset have none."""
+    inset = shapely.buffer(sidewalk, -WALK_INSET, quad_segs=_QUAD_SEGS)
+    rings = shapely.get_rings(shapely.get_parts(polygonal(inset)))
+    rings = rings[shapely.length(rings) >= MIN_WALK_RING]
+    return [resample_polyline(shapely.get_coordinates(r), WALK_SPACING) for r in rings]
+
+
+def with_network_sidewalks(graph: LaneGraph) -> LaneGraph:
+    """A copy of `graph` (a network with sidewalk lanes) whose walk lines the simulator can walk:
+    rings inside its own sidewalk area, plus its crossing lanes' centerlines; when it has no
+    crossing lanes, junction crossings derived as for networks without sidewalks (module doc)."""
+    walk = network_walk_rings(graph.sidewalk)
+    crossing_lanes = np.flatnonzero(graph.kind == LaneKind.CROSSING)
+    if len(crossing_lanes):
+        crossing = graph.crossing
+        cross_lines = [resample_polyline(graph.lane_points(i), WALK_SPACING) for i in crossing_lanes]
+    else:
+        _, _, walk_region, outer = sidewalk_space(graph.drivable)
+        crossing, cross_lines = junction_crossings(graph, outer, walk_region)
+    w_off, w_pts = pack_csr(walk + cross_lines)
+    return dataclasses.replace(graph, crossing=crossing, walk_line_offsets=w_off, walk_lines=w_pts)

@@ -6,6 +6,12 @@ their polygons join the sidewalk layer and the pedestrian links through them are
 (sidewalk -> walkingarea -> crossing becomes sidewalk -> crossing). Successors follow connections
 from-lane -> via internal lane -> ... -> to-lane, so turning geometry survives.
 
+Pedestrian space, element by element: a network with sidewalk lanes keeps its own sidewalk
+polygon (sidewalk lanes and walking areas) and its own crossings (crossing lanes); its walk lines
+are rings traced inside that sidewalk area, and crossings are derived at its junctions only when
+it has none (`pedestrian.with_network_sidewalks`). A network without sidewalk lanes (the SUMMIT
+networks) gets everything derived from its road outline (`pedestrian.with_pedestrian_space`).
+
 sumolib does not report handedness; it is the ``lefthand`` attribute of the root ``<net>`` element,
 read here with a one-element ElementTree scan.
 """
@@ -40,7 +46,8 @@ from wm_bench.data.maps.lane_graph import (
     ALLOW_VEHICLE,
     LaneGraph,
 )
-from wm_bench.data.maps.pedestrian import WALK_SPACING, resample_polyline, with_pedestrian_space
+from wm_bench.data.maps.pedestrian import (WALK_SPACING, resample_polyline, with_network_sidewalks,
+                                           with_pedestrian_space)
 from wm_bench.data.types import LaneKind
 from wm_bench.errors import MapError
 
@@ -55,8 +62,8 @@ def read_sumo_net(path: str | Path, map_id: str | None = None, *, derive_pedestr
     Args:
         path: the network file.
         map_id: defaults to the file name without ``.net.xml``.
-        derive_pedestrian: when the network has no sidewalk lanes of its own, derive sidewalks, walk
-            lines and junction crossings from the road outline (`with_pedestrian_space`).
+        derive_pedestrian: complete the pedestrian space the simulator walks on (module doc); False
+            keeps the network's own elements only (walk lines: its sidewalk and crossing lanes).
 
     Raises:
         MapError: the file is missing or malformed (names the file, and the lane or line where known).
@@ -132,8 +139,8 @@ def read_sumo_net(path: str | Path, map_id: str | None = None, *, derive_pedestr
         walk_lines=walk_lines,
         source=f"sumo:{path.name}",
     )
-    if derive_pedestrian and not side.any():
-        graph = with_pedestrian_space(graph)
+    if derive_pedestrian:
+        graph = with_network_sidewalks(graph) if side.any() else with_pedestrian_space(graph)
     graph.validate()
     return graph
 
