@@ -1,4 +1,6 @@
-"""Store commands: ``python -m wm_bench.data verify <store>`` and ``... info <store>``."""
+"""Store commands: ``python -m wm_bench.data verify <store>``, ``... info <store>``, and
+``... import-interaction <store> --map MAP.osm --tracks FILE.csv [FILE.csv] [--origin LAT LON]``
+(an INTERACTION-format recording and its Lanelet2 map into a store)."""
 
 from __future__ import annotations
 
@@ -15,8 +17,30 @@ def main(argv: list[str] | None = None) -> int:
                         ("info", "print what a store holds")):
         p = sub.add_parser(name, help=help_)
         p.add_argument("store")
+    p = sub.add_parser("import-interaction", help="an INTERACTION-format recording and its Lanelet2 map into a store")
+    p.add_argument("store")
+    p.add_argument("--map", required=True, help="the recording's Lanelet2 .osm map")
+    p.add_argument("--tracks", nargs="+", required=True, help="its vehicle_tracks / pedestrian_tracks CSV files")
+    p.add_argument("--origin", nargs=2, type=float, default=(0.0, 0.0), metavar=("LAT", "LON"),
+                   help="projection origin of the map (INTERACTION maps: 0 0)")
+    p.add_argument("--obs-len", type=int, default=10)
+    p.add_argument("--ego", default=None, help="track id of the ego (v<id> / p<id>; default: the longest vehicle)")
+    p.add_argument("--split", default="val")
     args = parser.parse_args(argv)
     from wm_bench.data.store import ScenarioStore
+
+    if args.cmd == "import-interaction":
+        from wm_bench.data.importers.interaction import import_interaction
+
+        try:
+            s = import_interaction(args.tracks, args.map, args.store, tuple(args.origin), args.obs_len, args.ego,
+                                   args.split)
+        except (WMBenchError, ValueError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+        print(f"imported {s.scenario_id}: {len(s.track_ids)} tracks, {s.x.shape[1]} frames at {s.frame_dt} s "
+              f"into {args.store}")
+        return 0
 
     try:
         store = ScenarioStore(args.store)

@@ -94,3 +94,24 @@ def test_an_argoverse2_map_archive_is_a_simulation_map(av2_map: Path, tmp_path_f
     summary = run_closed_loop(run_config(OmegaConf.to_container(cfg, resolve=True)), root, out, progress=False)
     assert summary["finished"] == 1 and summary["failed"] == []
     assert list((out / "recordings").glob("*.rrd"))
+
+
+@pytest.mark.realdata
+def test_a_lanelet2_map_is_a_simulation_map(realdata: Path, tmp_path: Path) -> None:
+    pytest.importorskip("lanelet2")
+    osm = realdata / "lanelet2_mapping_example" / "mapping_example.osm"
+    root = tmp_path / "store"
+    generate(_tiny([str(osm)], 3, "data.map_origins={mapping_example: [49.0, 8.4]}"), root, progress=False)
+    store = ScenarioStore(root)
+    assert store.verify() == [] and store.map_ids() == ["mapping_example"] and len(store) >= 3
+    again = ScenarioStore(root).map("mapping_example")  # the stored graph reads back whole
+    assert again.num_lanes == 359 and again.sidewalk.equals(store.map("mapping_example").sidewalk)
+    types = set(np.concatenate([store.load(s).object_type for s in store.scenario_ids()]).tolist())
+    assert {ObjectType.VEHICLE, ObjectType.PEDESTRIAN, ObjectType.CYCLIST} <= types
+    split = max(store.splits(), key=lambda s: len(store.scenario_ids(s)))
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):
+        cfg = compose("closedloop", overrides=["planner=rvo", "model=cv", "ckpt=null", f"split={split}",
+                                               "max_episodes=1", "episode.time_limit=6.0"])
+    summary = run_closed_loop(run_config(OmegaConf.to_container(cfg, resolve=True)), root, tmp_path / "cl",
+                              progress=False)
+    assert summary["finished"] == 1 and summary["failed"] == []

@@ -46,7 +46,9 @@ class GenerateConfig:
 
     Attributes:
         name: run name, prefix of the scenario ids and default store folder name.
-        maps: built-in map names, .net.xml paths, or names looked up as <name>.net.xml in `map_dirs`.
+        maps: built-in map names, .net.xml paths, Argoverse 2 map archives (.json), Lanelet2 maps
+            (.osm), or names looked up as <name>.net.xml in `map_dirs`.
+        map_origins: {<file stem>: [lat, lon]}, the projection origin of each Lanelet2 map.
         map_dirs: folders searched for map names (relative: to the working directory, then the repo).
         num_episodes / episodes_per_shard: the run's size and its unit of work and of resumption.
         collect: per-episode recording and windowing (seed, durations, window policy, ...).
@@ -58,6 +60,7 @@ class GenerateConfig:
     name: str = "demo"
     maps: tuple[str, ...] = ("builtin_4way", "builtin_roundabout", "builtin_straight")
     map_dirs: tuple[str, ...] = ("../shared/realdata/summit_maps",)
+    map_origins: Mapping[str, Any] = field(default_factory=dict)
     num_episodes: int = 8
     episodes_per_shard: int = 4
     collect: CollectConfig = field(default_factory=CollectConfig)
@@ -87,6 +90,7 @@ class GenerateConfig:
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["sim"] = dict(self.sim)
+        d["map_origins"] = {str(k): [float(x) for x in v] for k, v in dict(self.map_origins).items()}
         return json.loads(json.dumps(d))  # tuples -> lists: the JSON form is what is compared
 
     @classmethod
@@ -109,7 +113,8 @@ class GenerateConfig:
         for key in ("maps", "map_dirs"):
             if key in d:
                 d[key] = tuple(str(m) for m in d[key])
-        return cls(collect=collect, **{**d, "sim": dict(d.get("sim") or {})})
+        origins = {str(k): tuple(float(x) for x in v) for k, v in dict(d.get("map_origins") or {}).items()}
+        return cls(collect=collect, **{**d, "sim": dict(d.get("sim") or {}), "map_origins": origins})
 
 
 @dataclass(frozen=True)
@@ -150,6 +155,11 @@ def locate_map(spec: str, map_dirs: Sequence[str]) -> tuple[str, Path | None]:
         if not path.is_file():
             raise FileNotFoundError(f"map {spec!r}: no such Argoverse 2 map archive")
         return av2_archive_map_id(path), path.resolve()
+    if spec.endswith(".osm"):
+        path = Path(spec)
+        if not path.is_file():
+            raise FileNotFoundError(f"map {spec!r}: no such Lanelet2 map")
+        return path.name.removesuffix(".osm"), path.resolve()
     cands = [Path(spec)] if spec.endswith((".xml", ".xml.gz")) else []
     for d in map_dirs:
         for base in (Path.cwd(), *([CHECKOUT_ROOT] if (CHECKOUT_ROOT / "pyproject.toml").is_file() else [])):
@@ -161,8 +171,9 @@ def locate_map(spec: str, map_dirs: Sequence[str]) -> tuple[str, Path | None]:
                             f"{[str(c) for c in cands]} exists")
 
 
-def load_map(spec: str, map_dirs: Sequence[str]) -> LaneGraph:
-    """The `LaneGraph` of a map spec (see `locate_map`)."""
+def load_map(spec: str, map_dirs: Sequence[str], map_origins: Mapping[str, Any] | None = None) -> LaneGraph:
+    """The `LaneGraph` of a map spec (see `locate_map`); a Lanelet2 map needs its origin in
+    `map_origins` (by file stem)."""
     from wm_bench.data.maps.builtin import builtin_map
     from wm_bench.data.maps.sumo import read_sumo_net
 
@@ -173,6 +184,14 @@ def load_map(spec: str, map_dirs: Sequence[str]) -> LaneGraph:
         from wm_bench.data.importers.av2_map import read_av2_map
 
         return read_av2_map(path, map_id)
+    if path.suffix == ".osm":
+        from wm_bench.data.importers.lanelet2_map import read_lanelet2_map
+
+        origin = (map_origins or {}).get(map_id)
+        if origin is None:
+            raise ValueError(f"map {spec!r} is a Lanelet2 map: give the origin its x/y are projected about, "
+                             f"'data.map_origins={{{map_id}: [lat, lon]}}' (the one its dataset names)")
+        return read_lanelet2_map(path, tuple(origin), map_id)
     return read_sumo_net(path, map_id)
 
 
@@ -196,7 +215,7 @@ def check_config(root: Path, cfg: GenerateConfig, sim_params_sha256: str) -> int
     grown = None
     if path.exists():
         # Keys added to the config since the store was written compare as their defaults.
-        defaults = json.loads(json.dumps({"collect": dataclasses.asdict(CollectConfig())}))
+        defaults = json.loads(json.dumps({"collect": dataclasses.asdict(CollectConfig()), "map_origins": {}}))
         have = _with_defaults(check_generation(json.loads(path.read_text()), str(path)), defaults)
         if have == want:
             return None
@@ -293,7 +312,7 @@ def generate(cfg: GenerateConfig, root: str | Path, executor: Any = None, *, max
     man = read_manifest(root)
     for spec, map_id in zip(cfg.maps, map_ids):
         if map_id not in man["maps"]:
-            writer.write_map(load_map(spec, cfg.map_dirs))
+            writer.write_map(load_map(spec, cfg.map_dirs, cfg.map_origins))
     man = read_manifest(root)
     todo = [s for s in range(cfg.num_shards) if cfg.shard_name(s) not in man["shards"]]
     skipped = cfg.num_shards - len(todo)

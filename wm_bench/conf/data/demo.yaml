@@ -1,7 +1,9 @@
 # The embedded default: about 1,000 scenarios on the built-in maps (no external files needed).
 name: demo
-maps: [builtin_4way, builtin_roundabout, builtin_straight]   # built-in names, .net.xml paths, or names in map_dirs
+maps: [builtin_4way, builtin_roundabout, builtin_straight]   # built-in names, .net.xml / av2 .json / Lanelet2 .osm
+                                                             # paths, or names in map_dirs
 map_dirs: [../shared/realdata/summit_maps]   # relative: to the working directory, then the repo
+map_origins: null        # Lanelet2 maps: {<file stem>: [lat, lon]}, the origin their x/y are projected about
 seed: 0
 num_episodes: 680         # ~1.5 windows per 60 s episode here: the ego soon leaves the small built-in maps
 episodes_per_shard: 20
