@@ -74,6 +74,8 @@ def test_learned_model_logs_checkpoints_and_resumes(store, tmp_path):
     assert list((first.run_dir / "tensorboard").glob("events.out.tfevents.*"))
     summary = json.loads((first.run_dir / "train_summary.json").read_text())
     assert summary["frame_dt"] == 0.3 and summary["fut_len"] == 30 and summary["best"] == str(first.best)
+    assert len(summary["train_epoch_s"]) == 2 and len(summary["val_s"]) == 2  # the sanity check is not a pass
+    assert "train_samples_per_s" not in summary  # limit_train_batches cut the epochs short
     assert first.module.model.val_losses and len(first.module.model.val_losses) == 2  # the schedule hook
     ckpt = torch.load(first.best, weights_only=True)  # tensors and plain values only
     assert ckpt["hyper_parameters"]["model"]["_target_"].endswith("ToyLinear")

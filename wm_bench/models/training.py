@@ -60,6 +60,40 @@ def _plain(cfg: Any) -> Any:
     return cfg
 
 
+class EpochClock(pl.Callback):
+    """Wall seconds of each training epoch (validation excluded) and of each validation pass."""
+
+    def __init__(self) -> None:
+        self.train_s: list[float] = []
+        self.val_s: list[float] = []
+        self._t = self._v = self._val_in_epoch = 0.0
+
+    def on_train_epoch_start(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
+        self._t, self._val_in_epoch = time.perf_counter(), 0.0
+
+    def on_validation_start(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
+        self._v = time.perf_counter()
+
+    def on_validation_end(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
+        if not trainer.sanity_checking:
+            self.val_s.append(time.perf_counter() - self._v)
+            self._val_in_epoch += self.val_s[-1]
+
+    def on_train_epoch_end(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
+        # Lightning runs the epoch's validation before this hook: take it out of the epoch's time.
+        self.train_s.append(time.perf_counter() - self._t - self._val_in_epoch)
+
+    def summary(self, train_samples: int | None) -> dict[str, Any]:
+        """The times, and the train split's samples over the fastest epoch (None: epochs were cut short)."""
+        if not self.train_s:
+            return {}
+        out: dict[str, Any] = {"train_epoch_s": [round(t, 2) for t in self.train_s],
+                               "val_s": [round(t, 2) for t in self.val_s]}
+        if train_samples is not None:
+            out["train_samples_per_s"] = round(train_samples / max(min(self.train_s), 1e-9), 1)
+        return out
+
+
 def time_base(store: ScenarioStore, split: str, obs_len: int | None, fut_len: int | None) -> tuple[float, int, int]:
     """(frame_dt, obs_len, fut_len) of a split's first scenario, cropped to the configured lengths."""
     ids = store.scenario_ids(split)
@@ -151,7 +185,8 @@ def train(cfg: Mapping[str, Any], run_dir: str | Path) -> TrainResult:
     monitor = cfg.get("monitor") if val_split is not None and module.trainable else None
     checkpoint = ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor=monitor, mode="min", save_last=True,
                                  save_top_k=1, enable_version_counter=False)
-    callbacks: list[pl.Callback] = [*([checkpoint] if kind == "learned" else []),
+    clock = EpochClock()
+    callbacks: list[pl.Callback] = [*([checkpoint] if kind == "learned" else []), clock,
                                     *_progress(str(cfg.get("progress", "tqdm")))]
     if kind == "learned" and monitor and cfg.get("early_stopping"):
         es = dict(cfg["early_stopping"])
@@ -195,6 +230,8 @@ def train(cfg: Mapping[str, Any], run_dir: str | Path) -> TrainResult:
                "frame_dt": frame_dt, "obs_len": obs_len, "fut_len": fut_len,
                "train_samples": len(dm.datasets["train"]), "best": str(best), "last": str(result.last),
                "epochs": result.epochs, "metrics": metrics, "seconds": round(result.seconds, 3),
+               **clock.summary(len(dm.datasets["train"]) if trainer_cfg.get("limit_train_batches") in (None, 1.0)
+                               else None),
                "model_config": {k: v for k, v in mcfg.items() if k not in META_KEYS or k in ("name", "_target_")}}
     if trainer.is_global_zero:
         (run_dir / "train_summary.json").write_text(json.dumps(summary, indent=2, default=str))
