@@ -34,6 +34,28 @@ def _hwm_mb(pid: int) -> float | None:
     return None
 
 
+def _children(pid: int) -> list[int]:
+    """Child processes of `pid` (the DataLoader's workers)."""
+    kids = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            kids += [int(k) for k in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return sorted(set(kids))
+
+
+def _pss_mb(pid: int) -> float | None:
+    """Proportional set size now (shared pages split between the processes that map them), MB."""
+    try:
+        for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+            if line.startswith("Pss:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        return None
+    return None
+
+
 def run_one(store: str, sampler: str, workers: int, batches: int, seconds: float, group_shards: int) -> dict:
     """One configuration, in this process: returns its figures."""
     import numpy as np
@@ -50,7 +72,7 @@ def run_one(store: str, sampler: str, workers: int, batches: int, seconds: float
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[-1]})
     t0 = time.perf_counter()
     shards = group_shards + 1 if sampler == "two_level" else 64
-    st = ScenarioStore(store, cache_shards=shards)
+    st = ScenarioStore(store, cache_shards=1 if sampler == "two_level" else 64)
     ds = AgentDataset(st, "train", radius=RADIUS, max_neighbors=MAX_NEIGHBORS, max_lanes=MAX_LANES,
                       cache_shards=shards if sampler == "two_level" else None)
     t_index = time.perf_counter() - t0
@@ -67,7 +89,7 @@ def run_one(store: str, sampler: str, workers: int, batches: int, seconds: float
     warm = 20 if sampler == "two_level" else 2
     for _ in range(warm):
         next(it)
-    pids = [w.pid for w in getattr(it, "_workers", [])]
+    pids = _children(os.getpid())
     n, k, t = 0, 0, time.perf_counter()
     rss_track = []
     while k < batches and time.perf_counter() - t < seconds:
@@ -79,6 +101,9 @@ def run_one(store: str, sampler: str, workers: int, batches: int, seconds: float
     peak = {"main_mb": round(_hwm_mb(os.getpid()) or 0, 1),
             "workers_mb": [round(_hwm_mb(p) or 0, 1) for p in pids]}
     peak["total_mb"] = round(peak["main_mb"] + sum(peak["workers_mb"]), 1)
+    # Forked workers share the main process's pages until written: the sum of peaks counts those
+    # twice; the PSS at the end of the run splits them.
+    peak["pss_at_end_total_mb"] = round(sum(_pss_mb(p) or 0 for p in [os.getpid(), *pids]), 1)
     del it
     return {"sampler": sampler, "workers": workers, "group_shards": group_shards if sampler == "two_level" else None,
             "samples_per_s": round(n / dt, 1), "samples_timed": n, "batches_timed": k, "seconds_timed": round(dt, 1),
@@ -145,6 +170,7 @@ def main_store(store: Path, out: Path, batches: int, plain_seconds: float, group
         "plain_shuffle_samples_per_s": plain["samples_per_s"],
         "peak_memory_mb": {"two_level_0_workers": two0b["peak_memory"]["total_mb"],
                            "two_level_2_workers": two2["peak_memory"]["total_mb"],
+                           "two_level_2_workers_pss_at_end": two2["peak_memory"]["pss_at_end_total_mb"],
                            "plain_0_workers": plain["peak_memory"]["total_mb"],
                            f"two_level_0_workers_on_1/{fraction}_of_the_shards": small and small["peak_memory"]["total_mb"]},
         "targets": {"samples_per_s_0_workers": 5000, "workers_2_over_0": 1.6, "index_s": 10, "peak_memory_mb": 1024},

@@ -83,8 +83,8 @@ class ScenarioDataModule(pl.LightningDataModule):
 
     @property
     def store(self) -> ScenarioStore:
-        if self._store is None:  # under two_level, decoded shards are bounded like the extracted ones
-            shards = self.group_shards + 1 if self.sampler == "two_level" else GROUPED_MAX_SHARDS
+        if self._store is None:  # under two_level a shard is extracted whole when first asked: one decoded at a time
+            shards = 1 if self.sampler == "two_level" else GROUPED_MAX_SHARDS
             self._store = ScenarioStore(self.root, cache_shards=shards)
         return self._store
 

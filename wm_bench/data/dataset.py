@@ -76,7 +76,7 @@ class _LRU:
         if key in self.items:
             self.items.move_to_end(key)
             return self.items[key]
-        value = self.items[key] = make()
+        value = self.items[key] = make(key)
         while len(self.items) > self.size:
             self.items.popitem(last=False)
         return value
@@ -92,29 +92,32 @@ def _check_index(i: int, n: int) -> int:
 class _ShardLRU:
     """Extracted scenarios bucketed by shard, at most `shards` buckets (least recently used out).
 
-    Under the two-level shuffle (`wm_bench.data.shuffle`) a stream mixes `group_shards` shards at a
-    time and never returns to one it has left, so `group_shards + 1` buckets extract each scenario
-    once per epoch and bound memory by shards, not by the store's size.
+    The first scenario asked of a shard extracts every scenario of that shard with samples
+    (`members`), so the store needs the shard decoded only then. Under the two-level shuffle
+    (`wm_bench.data.shuffle`) a stream mixes `group_shards` shards at a time and never returns to
+    one it has left, so `group_shards + 1` buckets extract each scenario once per epoch and bound
+    memory by shards, not by the store's size.
     """
 
-    def __init__(self, shards: int, shard_of: np.ndarray) -> None:
-        self.size, self.shard_of = max(1, shards), shard_of
+    def __init__(self, shards: int, shard_of: np.ndarray, members: dict[int, np.ndarray]) -> None:
+        self.size, self.shard_of, self.members = max(1, shards), shard_of, members
         self.buckets: OrderedDict[int, dict[Any, Any]] = OrderedDict()
 
     def __len__(self) -> int:
         return sum(len(b) for b in self.buckets.values())
 
     def get_or(self, key: int, make: Any) -> Any:
+        """The value of scenario `key`; make(si) extracts scenario si."""
         shard = int(self.shard_of[key])
         bucket = self.buckets.get(shard)
         if bucket is None:
-            bucket = self.buckets[shard] = {}
-            while len(self.buckets) > self.size:
+            while len(self.buckets) >= self.size:
                 self.buckets.popitem(last=False)
+            bucket = self.buckets[shard] = {int(si): make(int(si)) for si in self.members.get(shard, ())}
         else:
             self.buckets.move_to_end(shard)
-        if key not in bucket:
-            bucket[key] = make()
+        if key not in bucket:  # a scenario without samples (never asked by a sampler)
+            bucket[key] = make(key)
         return bucket[key]
 
 
@@ -143,14 +146,21 @@ class _ScenarioDataset(Dataset):
         self.obs_len, self.fut_len = obs_len, fut_len
         self._from_data = (obs_len is None, fut_len is None)
         self.cache_size, self.cache_shards = cache_size, cache_shards
-        self._cache = self._new_cache()
+        self._cache: _LRU | _ShardLRU | None = None  # built on first use, once the samples are known
         self._pieces: dict[str, LanePieces] = {}
         self.index_file: Path | None = None
 
-    def _new_cache(self) -> _LRU | _ShardLRU:
-        if self.cache_shards is None:
-            return _LRU(self.cache_size)
-        return _ShardLRU(self.cache_shards, self.scenario_shard)
+    def _cached(self, si: int) -> Any:
+        """Scenario si's extraction, from the cache (built on first use)."""
+        if self._cache is None:
+            if self.cache_shards is None:
+                self._cache = _LRU(self.cache_size)
+            else:
+                used = np.unique(self.sample_scenario)
+                shard = self.scenario_shard[used]
+                self._cache = _ShardLRU(self.cache_shards, self.scenario_shard,
+                                        {int(k): used[shard == k] for k in np.unique(shard)})
+        return self._cache.get_or(si, self._extract)
 
     @property
     def sample_shard(self) -> np.ndarray:
@@ -205,7 +215,7 @@ class _ScenarioDataset(Dataset):
     def __getstate__(self) -> dict:
         # Workers rebuild caches themselves; shipping them would copy every extracted scenario.
         state = self.__dict__.copy()
-        state["_cache"] = self._new_cache()
+        state["_cache"] = None
         state["_pieces"] = {}
         return state
 
@@ -275,7 +285,7 @@ class AgentDataset(_ScenarioDataset):
         for i in indices:
             i = _check_index(i, n)
             si = int(self.sample_scenario[i])
-            found.append((si, int(i - self.first_sample[si]), self._cache.get_or(si, lambda si=si: self._extract(si))))
+            found.append((si, int(i - self.first_sample[si]), self._cached(si)))
         lanes: list[Any] = [None] * len(found)
         for map_id in dict.fromkeys(self.map_ids[si] for si, _, _ in found):
             ks = [k for k, (si, _, _) in enumerate(found) if self.map_ids[si] == map_id]
@@ -330,7 +340,7 @@ class _PerScenarioDataset(_ScenarioDataset):
     def __getitem__(self, i: int) -> Any:
         """The sample of the i-th kept scenario; its arrays are the cache's (copy before writing)."""
         si = int(self.sample_scenario[_check_index(i, len(self))])
-        return self._cache.get_or(si, lambda: self._extract(si))
+        return self._cached(si)
 
 
 class SceneDataset(_PerScenarioDataset):
