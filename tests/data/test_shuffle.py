@@ -103,6 +103,10 @@ def test_resumes_mid_epoch_to_the_same_order(store):
     assert head + [b.track_ids for b in again] == whole
     assert again.state_dict()["batches"] == 0  # a finished epoch leaves nothing to skip
     assert [b.track_ids for b in again] == whole  # the skip applies once
+    later = loader()
+    later.load_state_dict(state)
+    later.batch_sampler.set_epoch(2)  # resumed from the epoch's end: the next epoch starts whole
+    assert sum(len(b.track_ids) for b in later) == len(ds)
     other = ResumableLoader(ds, batch_sampler=TwoLevelBatchSampler(ds.sample_shard, 5, seed=3, group_shards=2),
                             collate_fn=collate_agents)
     with pytest.raises(ValidationError, match="seed"):

@@ -88,6 +88,16 @@ def test_learned_model_logs_checkpoints_and_resumes(store, tmp_path):
     assert not torch.equal(w["head.weight"], first.module.model.head.weight)  # it kept training
 
 
+def test_two_level_loader_position_is_in_mid_epoch_checkpoints(store, tmp_path):
+    runs = tmp_path / "runs"
+    out = train(compose_train(store, runs, *toy("ToyLinear"), "trainer.max_epochs=1", "loader.sampler=two_level",
+                              "loader.group_shards=1", "checkpoint_every_steps=1", "trainer.limit_train_batches=1"),
+                runs / "toylinear" / "a")
+    ckpt = torch.load(out.last, weights_only=True)
+    (state,) = ckpt["loops"]["fit_loop"]["state_dict"]["combined_loader"]
+    assert state["batches"] == 1 and state["epoch"] == 0 and state["group_shards"] == 1 and state["streams"] == 1
+
+
 def test_checkpoint_reloads_to_the_same_bytes_for_every_kind(store, tmp_path):
     runs = tmp_path / "runs"
     st = ScenarioStore(store)

@@ -31,6 +31,7 @@ loader:
   pin_memory: false
 progress: tqdm               # tqdm | rich | none
 resume: false                # true: this run folder's last.ckpt, else the newest run of the model; or a path
+checkpoint_every_steps: null # also write last.ckpt every N training steps (a long epoch then resumes mid-way)
 runs_root: outputs/train
 
 hydra:

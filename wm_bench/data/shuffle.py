@@ -112,6 +112,10 @@ class TwoLevelBatchSampler(Sampler[list[int]]):
         self.epoch, self.skip = 0, 0
 
     def set_epoch(self, epoch: int) -> None:
+        """Lightning calls this before each epoch; a skip loaded for another epoch is dropped (a run
+        resumed from an epoch's last checkpoint starts the next epoch whole)."""
+        if int(epoch) != self.epoch:
+            self.skip = 0
         self.epoch = int(epoch)
 
     def settings(self) -> dict[str, Any]:

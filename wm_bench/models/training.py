@@ -188,6 +188,10 @@ def train(cfg: Mapping[str, Any], run_dir: str | Path) -> TrainResult:
     clock = EpochClock()
     callbacks: list[pl.Callback] = [*([checkpoint] if kind == "learned" else []), clock,
                                     *_progress(str(cfg.get("progress", "tqdm")))]
+    every = cfg.get("checkpoint_every_steps")
+    if kind == "learned" and every:  # last.ckpt mid-epoch too: a killed epoch resumes where it stopped
+        callbacks.append(ModelCheckpoint(dirpath=ckpt_dir, save_last=True, save_top_k=0, monitor=None,
+                                         every_n_train_steps=int(every), enable_version_counter=False))
     if kind == "learned" and monitor and cfg.get("early_stopping"):
         es = dict(cfg["early_stopping"])
         callbacks.append(EarlyStopping(monitor=monitor, mode="min", patience=int(es.get("patience", 10)),
