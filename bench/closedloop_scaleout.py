@@ -41,7 +41,7 @@ def episode_wall(out: Path) -> float:
 
 def run(store: Path, out: Path, executor: str, workers: int, args: argparse.Namespace) -> dict:
     cmd = [sys.executable, str(REPO / "closedloop.py"), f"planner={args.planner}", f"model={args.model}",
-           "ckpt=auto", f"store={store}", f"split={args.split}", f"max_episodes={args.episodes}",
+           f"ckpt={args.ckpt}", f"store={store}", f"split={args.split}", f"max_episodes={args.episodes}",
            f"exec={executor}", f"exec.workers={workers}", f"out={out}", "rerun.enabled=false"]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     t = time.perf_counter()
@@ -63,6 +63,7 @@ def main() -> None:
     ap.add_argument("--planner", default="rvo")
     ap.add_argument("--model", default="cv")
     ap.add_argument("--split", default="val")
+    ap.add_argument("--ckpt", default="null", help="ckpt= of closedloop.py (null: an analytic model)")
     ap.add_argument("--cluster", type=int, nargs="*", default=[8, 32, 128])
     ap.add_argument("--study-episodes", type=int, default=50 * 8, help="episodes of the projection")
     ap.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "closedloop_scaleout.json")

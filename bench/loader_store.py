@@ -93,7 +93,10 @@ def run_one(store: str, sampler: str, workers: int, batches: int, seconds: float
     n, k, t = 0, 0, time.perf_counter()
     rss_track = []
     while k < batches and time.perf_counter() - t < seconds:
-        n += next(it).batch_size
+        try:
+            n += next(it).batch_size
+        except StopIteration:  # a small store's epoch ran out
+            break
         k += 1
         if k % max(1, batches // 8) == 0:
             rss_track.append(round(sum(_hwm_mb(p) or 0 for p in [os.getpid(), *pids]), 1))
