@@ -251,21 +251,27 @@ def select_lanes(pieces: LanePieces, poses: np.ndarray, radius: float, max_lanes
                           float(radius), int(max_lanes))
 
 
+def _fill(pieces: LanePieces, origin: np.ndarray, cos_h: np.ndarray, sin_h: np.ndarray, sel: np.ndarray,
+          counts: np.ndarray, radius: float, num_features: int, dtype: type) -> tuple[np.ndarray, np.ndarray]:
+    """Features [R, L, P, F] and mask [R, L, P] of the selected pieces in the frames at origin [R, 2]
+    with headings (cos_h, sin_h) [R]; L = the largest count."""
+    R, L = origin.shape[0], int(counts.max()) if origin.shape[0] else 0
+    out = np.zeros((R, L, pieces.points, num_features), dtype=dtype)
+    out_mask = np.zeros((R, L, pieces.points), dtype=np.bool_)
+    _fill_kernel(pieces.start, pieces.delta, pieces.mask, pieces.kind, pieces.is_intersection,
+                 np.ascontiguousarray(origin, dtype=np.float64), np.ascontiguousarray(cos_h),
+                 np.ascontiguousarray(sin_h), np.ascontiguousarray(sel, dtype=np.int64),
+                 np.asarray(counts, dtype=np.int64), float(radius), out, out_mask)
+    return out, out_mask
+
+
 def fill_lanes(pieces: LanePieces, world_from_agent: np.ndarray, sel: np.ndarray, counts: np.ndarray, radius: float,
                num_features: int, dtype: type = np.float64) -> tuple[np.ndarray, np.ndarray]:
     """Features [R, L, P, F] and mask [R, L, P] of the selected pieces sel [R, >=L] in the frames
     world_from_agent [R, 3, 3] (L = the largest count). The frame's cos / sin are read from the
     matrix, which holds exactly the values `lane_features_into` computes from the poses."""
     W = np.asarray(world_from_agent, dtype=np.float64)
-    R, L = W.shape[0], int(counts.max()) if W.shape[0] else 0
-    out = np.zeros((R, L, pieces.points, num_features), dtype=dtype)
-    out_mask = np.zeros((R, L, pieces.points), dtype=np.bool_)
-    origin = np.ascontiguousarray(W[:, :2, 2])
-    _fill_kernel(pieces.start, pieces.delta, pieces.mask, pieces.kind, pieces.is_intersection, origin,
-                 np.ascontiguousarray(W[:, 0, 0]), np.ascontiguousarray(W[:, 1, 0]),
-                 np.ascontiguousarray(sel, dtype=np.int64), np.asarray(counts, dtype=np.int64), float(radius),
-                 out, out_mask)
-    return out, out_mask
+    return _fill(pieces, W[:, :2, 2], W[:, 0, 0], W[:, 1, 0], sel, counts, radius, num_features, dtype)
 
 
 def lane_features_into(pieces: LanePieces, poses: np.ndarray, radius: float, max_lanes: int,
@@ -277,11 +283,8 @@ def lane_features_into(pieces: LanePieces, poses: np.ndarray, radius: float, max
     """
     poses = np.ascontiguousarray(poses, dtype=np.float64)
     sel, counts = select_lanes(pieces, poses, radius, max_lanes)
-    R, L = poses.shape[0], int(counts.max()) if poses.shape[0] else 0
-    out = np.zeros((R, L, pieces.points, num_features), dtype=dtype)
-    out_mask = np.zeros((R, L, pieces.points), dtype=np.bool_)
-    _fill_kernel(pieces.start, pieces.delta, pieces.mask, pieces.kind, pieces.is_intersection, poses, np.cos(poses[:, 2]), np.sin(poses[:, 2]),
-                 sel, counts, float(radius), out, out_mask)
+    out, out_mask = _fill(pieces, poses[:, :2], np.cos(poses[:, 2]), np.sin(poses[:, 2]), sel, counts, radius,
+                          num_features, dtype)
     return out, out_mask, counts
 
 
