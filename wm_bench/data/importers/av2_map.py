@@ -23,7 +23,6 @@ Counts of everything dropped come back in `Av2MapStats` and in the graph's ``sou
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import re
 from dataclasses import dataclass
@@ -33,9 +32,10 @@ from typing import Any, Final
 import numpy as np
 import shapely
 
-from wm_bench.data.maps.csr import build_lane_graph, pack_csr, polygonal, polyline_midpoint, signed_lateral_offset
+from wm_bench.data.maps.csr import build_lane_graph, polygonal, polyline_midpoint, signed_lateral_offset
 from wm_bench.data.maps.lane_graph import ALLOW_BICYCLE, ALLOW_BUS, ALLOW_VEHICLE, NO_LANE, LaneGraph
-from wm_bench.data.maps.pedestrian import WALK_OFFSET, WALK_SPACING, resample_polyline, with_pedestrian_space
+from wm_bench.data.maps.pedestrian import (WALK_OFFSET, WALK_SPACING, resample_polyline, with_pedestrian_space,
+                                           with_walk_lines)
 from wm_bench.data.types import LaneKind
 from wm_bench.errors import MapError
 
@@ -162,9 +162,7 @@ def read_av2_map_with_stats(json_path: str | Path, map_id: str | None = None) ->
     )
     # Keep av2's own crossings (no junction crossings derived); their walk lines are ours.
     graph = with_pedestrian_space(graph, crossings=False)
-    if cross_lines:
-        offsets, points = pack_csr([graph.walk_line(w) for w in range(len(graph.walk_line_offsets) - 1)] + cross_lines)
-        graph = dataclasses.replace(graph, walk_line_offsets=offsets, walk_lines=points)
+    graph = with_walk_lines(graph, cross_lines)
     graph.validate()
     return graph, stats
 

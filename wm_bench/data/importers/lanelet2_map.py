@@ -35,9 +35,10 @@ from typing import Any
 import numpy as np
 import shapely
 
-from wm_bench.data.maps.csr import build_lane_graph, pack_csr, polygonal
+from wm_bench.data.maps.csr import build_lane_graph, polygonal
 from wm_bench.data.maps.lane_graph import ALLOW_BICYCLE, ALLOW_BUS, ALLOW_VEHICLE, LaneGraph
-from wm_bench.data.maps.pedestrian import WALK_OFFSET, WALK_SPACING, resample_polyline, with_pedestrian_space
+from wm_bench.data.maps.pedestrian import (WALK_OFFSET, WALK_SPACING, resample_polyline, with_pedestrian_space,
+                                           with_walk_lines)
 from wm_bench.data.types import LaneKind
 from wm_bench.errors import MapError
 
@@ -171,8 +172,6 @@ def read_lanelet2_map_with_stats(path: str | Path, origin: tuple[float, float],
     if walkable:
         extra = shapely.difference(shapely.union_all(walkable), drivable)
         graph = dataclasses.replace(graph, sidewalk=polygonal(shapely.union_all([graph.sidewalk, extra])))
-    if cross_lines:
-        offsets, points = pack_csr([graph.walk_line(w) for w in range(len(graph.walk_line_offsets) - 1)] + cross_lines)
-        graph = dataclasses.replace(graph, walk_line_offsets=offsets, walk_lines=points)
+    graph = with_walk_lines(graph, cross_lines)
     graph.validate()
     return graph, stats

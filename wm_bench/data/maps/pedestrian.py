@@ -185,6 +185,15 @@ def with_pedestrian_space(graph: LaneGraph, *, crossings: bool | None = None) ->
                                walk_line_offsets=w_off, walk_lines=w_pts)
 
 
+def with_walk_lines(graph: LaneGraph, lines: list[np.ndarray]) -> LaneGraph:
+    """A copy of `graph` with `lines` ([n, 2] each, e.g. a map's own crossings) after its walk lines."""
+    if not lines:
+        return graph
+    old = [graph.walk_line(w) for w in range(len(graph.walk_line_offsets) - 1)]
+    offsets, points = pack_csr(old + list(lines))
+    return dataclasses.replace(graph, walk_line_offsets=offsets, walk_lines=points)
+
+
 def network_walk_rings(sidewalk: shapely.Geometry) -> list[np.ndarray]:
     """Closed walk lines ([n, 2] each, ~1 m spacing) `WALK_INSET` m inside a sidewalk area; parts
     narrower than twice the inset have none."""
