@@ -143,7 +143,7 @@ class TwoLevelBatchSampler(Sampler[list[int]]):
 class ResumableLoader(BatchLoader):
     """A DataLoader over a `TwoLevelBatchSampler` whose position within an epoch is saved with a
     Lightning checkpoint (Lightning calls `state_dict` / `load_state_dict` on stateful loaders);
-    its workers send batches by value (`wm_bench.data.worker_batches`)."""
+    its workers send batches through reused shared buffers (`wm_bench.data.worker_batches`)."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)

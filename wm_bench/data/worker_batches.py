@@ -60,31 +60,29 @@ class Packed:
     buffer: torch.Tensor | None
 
 
+_ATOMS = (str, int, float, bool, type(None))
+
+
 def _plain(obj: tuple | list) -> bool:
     """Only strings and numbers in it (ids): nothing to walk into."""
     return all(type(x) in _ATOMS for x in obj)
 
 
-_ATOMS = (str, int, float, bool, type(None))
-
-
-def _walk(obj: Any, tensor: Callable[[Any], Any], marker: type) -> Any:
-    """`obj` with each leaf of type `marker` replaced by tensor(leaf), through dataclasses (as
-    `_Object`), named and plain tuples, lists and dicts."""
+def _walk(obj: Any, tensor: Callable[[torch.Tensor], Any]) -> Any:
+    """`obj` with each tensor replaced by tensor(t), and each dataclass by an `_Object` (so that it
+    rebuilds without its __init__), through named and plain tuples, lists and dicts."""
     if type(obj) in _ATOMS:
         return obj
-    if isinstance(obj, marker):
+    if isinstance(obj, torch.Tensor):
         return tensor(obj)
-    if isinstance(obj, _Object):
-        return _Object(obj.cls, {k: _walk(v, tensor, marker) for k, v in obj.fields.items()})
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return _Object(type(obj), {f.name: _walk(getattr(obj, f.name), tensor, marker) for f in dataclasses.fields(obj)})
+        return _Object(type(obj), {f.name: _walk(getattr(obj, f.name), tensor) for f in dataclasses.fields(obj)})
     if isinstance(obj, tuple) and hasattr(obj, "_fields"):
-        return type(obj)(*(_walk(x, tensor, marker) for x in obj))
+        return type(obj)(*(_walk(x, tensor) for x in obj))
     if isinstance(obj, (tuple, list)):
-        return obj if _plain(obj) else type(obj)(_walk(x, tensor, marker) for x in obj)
+        return obj if _plain(obj) else type(obj)(_walk(x, tensor) for x in obj)
     if isinstance(obj, dict):
-        return {k: _walk(v, tensor, marker) for k, v in obj.items()}
+        return {k: _walk(v, tensor) for k, v in obj.items()}
     return obj
 
 
@@ -101,7 +99,7 @@ def pack(batch: Any, ring: _Ring) -> Packed:
         end += -(-t.numel() * t.element_size() // _ALIGN) * _ALIGN
         return slots[-1][1]
 
-    structure = _walk(batch, place, torch.Tensor)
+    structure = _walk(batch, place)
     slot, buffer, fresh = ring.next(end)
     for t, where in slots:
         _view(buffer, where).copy_(t)
@@ -136,20 +134,23 @@ def _view(buffer: torch.Tensor, where: _Tensor) -> torch.Tensor:
     return buffer[where.offset : where.offset + n].view(where.dtype).view(where.shape)
 
 
-def _rebuild(obj: Any) -> Any:
+def _rebuild(obj: Any, tensor: Callable[[_Tensor], torch.Tensor]) -> Any:
+    """The inverse of `_walk`: each `_Tensor` replaced by tensor(place), each `_Object` by its instance."""
     if type(obj) in _ATOMS:
         return obj
+    if isinstance(obj, _Tensor):
+        return tensor(obj)
     if isinstance(obj, _Object):
         new = obj.cls.__new__(obj.cls)
         for k, v in obj.fields.items():  # frozen dataclasses: set the fields as their __init__ would
-            object.__setattr__(new, k, _rebuild(v))
+            object.__setattr__(new, k, _rebuild(v, tensor))
         return new
     if isinstance(obj, tuple) and hasattr(obj, "_fields"):
-        return type(obj)(*(_rebuild(x) for x in obj))
+        return type(obj)(*(_rebuild(x, tensor) for x in obj))
     if isinstance(obj, (tuple, list)):
-        return obj if _plain(obj) else type(obj)(_rebuild(x) for x in obj)
+        return obj if _plain(obj) else type(obj)(_rebuild(x, tensor) for x in obj)
     if isinstance(obj, dict):
-        return {k: _rebuild(v) for k, v in obj.items()}
+        return {k: _rebuild(v, tensor) for k, v in obj.items()}
     return obj
 
 
@@ -157,7 +158,7 @@ def unpack(packed: Packed, buffer: torch.Tensor) -> Any:
     """The batch `pack` was given, copied out of its shared buffer (which the worker will reuse):
     one copy of the whole region, the tensors views of that copy."""
     copy = buffer[: packed.nbytes].clone()
-    return _rebuild(_walk(packed.structure, lambda w: _view(copy, w), _Tensor))
+    return _rebuild(packed.structure, lambda w: _view(copy, w))
 
 
 class PackingCollate:
