@@ -2,8 +2,8 @@
 
 Construction reads every scenario of the split once to build a flat index of samples (two int32
 arrays: scenario position and track row); nothing per sample is kept. A `ScenarioStore` keeps that
-index beside its manifest (`wm_bench.data.sample_index`), so later constructions read it instead. `__getitem__` extracts all
-samples of a scenario at once with the vectorised functions of `wm_bench.data.samples` and keeps
+index beside its manifest (`wm_bench.data.sample_index`), so later constructions read it instead.
+`__getitem__` extracts all samples of a scenario at once with the vectorised functions of `wm_bench.data.samples` and keeps
 the compact float32 result in a bounded LRU cache, so the other samples of that scenario are
 slices. `ScenarioGroupedSampler` shuffles scenarios in windows so that a cache of `window`
 scenarios extracts each one once per epoch while batches still mix `window` scenarios; on a large
@@ -102,9 +102,6 @@ class _ShardLRU:
     def __init__(self, shards: int, shard_of: np.ndarray, members: dict[int, np.ndarray]) -> None:
         self.size, self.shard_of, self.members = max(1, shards), shard_of, members
         self.buckets: OrderedDict[int, dict[Any, Any]] = OrderedDict()
-
-    def __len__(self) -> int:
-        return sum(len(b) for b in self.buckets.values())
 
     def get_or(self, key: int, make: Any) -> Any:
         """The value of scenario `key`; make(si) extracts scenario si."""
@@ -281,25 +278,25 @@ class AgentDataset(_ScenarioDataset):
         """Samples at `indices` (what a DataLoader asks for a batch): the lanes of all of them are
         filled in one call per map."""
         n = len(self)
-        found = []
+        found = []  # (scenario, row within its extraction, the extraction, its track ids)
         for i in indices:
             i = _check_index(i, n)
             si = int(self.sample_scenario[i])
-            found.append((si, int(i - self.first_sample[si]), self._cached(si)))
+            found.append((si, int(i - self.first_sample[si]), *self._cached(si)))
         lanes: list[Any] = [None] * len(found)
-        for map_id in dict.fromkeys(self.map_ids[si] for si, _, _ in found):
-            ks = [k for k, (si, _, _) in enumerate(found) if self.map_ids[si] == map_id]
-            W = np.stack([found[k][2][0]["world_from_agent"][found[k][1]] for k in ks])
-            count = np.array([found[k][2][0]["num_lanes"][found[k][1]] for k in ks], np.int64)
+        for map_id in dict.fromkeys(self.map_ids[f[0]] for f in found):
+            ks = [k for k, f in enumerate(found) if self.map_ids[f[0]] == map_id]
+            W = np.stack([found[k][2]["world_from_agent"][found[k][1]] for k in ks])
+            count = np.array([found[k][2]["num_lanes"][found[k][1]] for k in ks], np.int64)
             sel = np.full((len(ks), int(count.max(initial=0))), -1, np.int32)
             for r, k in enumerate(ks):
-                a, j = found[k][2][0], found[k][1]
+                _, j, a, _ = found[k]
                 sel[r, : count[r]] = a["lanes"][j, : count[r]]
             feats, mask = fill_lanes(self.pieces(map_id), W, sel, count, self.config.radius, len(LANE_FEATURES),
                                      np.float32)
             for r, k in enumerate(ks):
                 lanes[k] = (feats[r, : count[r]], mask[r, : count[r]])
-        return [self._item(si, j, a, track_ids, *lanes[k]) for k, (si, j, (a, track_ids)) in enumerate(found)]
+        return [self._item(*f, *lanes[k]) for k, f in enumerate(found)]
 
     def _item(self, si: int, j: int, a: dict[str, np.ndarray], track_ids: np.ndarray, lanes: np.ndarray,
               lanes_mask: np.ndarray) -> AgentItem:
