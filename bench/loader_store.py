@@ -23,15 +23,20 @@ from pathlib import Path
 BATCH, RADIUS, MAX_NEIGHBORS, MAX_LANES = 64, 50.0, 32, 128
 
 
-def _hwm_mb(pid: int) -> float | None:
-    """Peak resident memory of a live process (Linux VmHWM), MB."""
+def _proc_mb(pid: int, file: str, key: str) -> float | None:
+    """A ``<key>: <n> kB`` line of /proc/<pid>/<file>, in MB (None when the process is gone)."""
     try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
+        for line in Path(f"/proc/{pid}/{file}").read_text().splitlines():
+            if line.startswith(key):
                 return int(line.split()[1]) / 1024
     except OSError:
         return None
     return None
+
+
+def _hwm_mb(pid: int) -> float | None:
+    """Peak resident memory of a live process (Linux VmHWM), MB."""
+    return _proc_mb(pid, "status", "VmHWM:")
 
 
 def _children(pid: int) -> list[int]:
@@ -47,13 +52,7 @@ def _children(pid: int) -> list[int]:
 
 def _pss_mb(pid: int) -> float | None:
     """Proportional set size now (shared pages split between the processes that map them), MB."""
-    try:
-        for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
-            if line.startswith("Pss:"):
-                return int(line.split()[1]) / 1024
-    except OSError:
-        return None
-    return None
+    return _proc_mb(pid, "smaps_rollup", "Pss:")
 
 
 def run_one(store: str, sampler: str, workers: int, batches: int, seconds: float, group_shards: int) -> dict:

@@ -55,3 +55,18 @@ def make_sim_state(sid: str, M: int = 5, C: int = 3, seed: int = 0) -> SimState:
         routes=tuple((f"l{i}", f"l{i + 1}") for i in range(M)), controller=rng.normal(size=(M, C)),
         rng_state=rng.bit_generator.state.__repr__(), extra='{"k": 1}',
     )
+
+
+def write_sharded_store(root, shards: int, per_shard: int, seed: int, num_agents: int):
+    """A store of `shards` train shards ``s<k>`` of `per_shard` synthetic scenarios each on the toy
+    lane graph (shard k seeded seed + k); returns its `StoreWriter`."""
+    from wm_bench.data.store import StoreWriter
+    from wm_bench.data.synthetic import synthetic_scenarios, toy_lane_graph
+
+    graph = toy_lane_graph()
+    w = StoreWriter(root)
+    w.write_map(graph)
+    for k in range(shards):
+        w.write_shard(f"s{k}", synthetic_scenarios(graph, per_shard, seed + k, num_agents=num_agents, split="train",
+                                                    id_prefix=f"s{k}"))
+    return w

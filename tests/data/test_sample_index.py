@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.data._make import write_sharded_store
 from wm_bench.data import sample_index
 from wm_bench.data.dataset import AgentDataset, SceneDataset
 from wm_bench.data.store import ScenarioStore, StoreWriter
@@ -12,12 +13,7 @@ from wm_bench.data.synthetic import synthetic_scenarios, toy_lane_graph
 
 
 def _store(root, shards: int = 2):
-    graph = toy_lane_graph()
-    w = StoreWriter(root)
-    w.write_map(graph)
-    for k in range(shards):
-        w.write_shard(f"s{k}", synthetic_scenarios(graph, 3, 20 + k, num_agents=6, split="train", id_prefix=f"s{k}"))
-    return w
+    return write_sharded_store(root, shards=shards, per_shard=3, seed=20, num_agents=6)
 
 
 def _same(a: AgentDataset, b: AgentDataset) -> None:

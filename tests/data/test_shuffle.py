@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.data._make import write_sharded_store
 from wm_bench.data.batch import collate_agents
 from wm_bench.data.dataset import AgentDataset
 from wm_bench.data.shuffle import ResumableLoader, TwoLevelBatchSampler, epoch_order, interleave
-from wm_bench.data.store import ScenarioStore, StoreWriter
-from wm_bench.data.synthetic import synthetic_scenarios, toy_lane_graph
+from wm_bench.data.store import ScenarioStore
 from wm_bench.errors import ValidationError
 
 
@@ -73,13 +73,8 @@ def test_same_seed_same_order_other_epoch_or_seed_another():
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
-    graph = toy_lane_graph()
     root = tmp_path_factory.mktemp("shuffle_store")
-    w = StoreWriter(root)
-    w.write_map(graph)
-    for k in range(6):
-        w.write_shard(f"s{k}", synthetic_scenarios(graph, 3, 10 + k, num_agents=6, split="train",
-                                                    id_prefix=f"s{k}"))
+    write_sharded_store(root, shards=6, per_shard=3, seed=10, num_agents=6)
     return root
 
 

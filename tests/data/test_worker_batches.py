@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import torch
 
+from tests.data._make import write_sharded_store
 from wm_bench.data.batch import AgentBatch, collate_agents
 from wm_bench.data.dataset import AgentDataset, seed_worker
 from wm_bench.data.shuffle import ResumableLoader, TwoLevelBatchSampler
-from wm_bench.data.store import ScenarioStore, StoreWriter
-from wm_bench.data.synthetic import synthetic_scenarios, toy_lane_graph
+from wm_bench.data.store import ScenarioStore
 from wm_bench.data.worker_batches import BatchLoader, PackingCollate, _Ring, pack, unpack
 
 
@@ -28,12 +28,8 @@ def _equal(a, b) -> None:
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
-    graph = toy_lane_graph()
     root = tmp_path_factory.mktemp("wb_store")
-    w = StoreWriter(root)
-    w.write_map(graph)
-    for k in range(4):
-        w.write_shard(f"s{k}", synthetic_scenarios(graph, 4, 30 + k, num_agents=8, split="train", id_prefix=f"s{k}"))
+    write_sharded_store(root, shards=4, per_shard=4, seed=30, num_agents=8)
     return root
 
 
