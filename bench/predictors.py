@@ -14,7 +14,9 @@ edges (LaneGCN: the lane-node crop and its dilated edges) are built in every cal
 the scene's lane vectors and agent-lane edges, or lane nodes and node edges.
 HOME rasterises every agent of the scene in each call (the table reports the rasters), DSP builds
 the scene's drivable-area grid (the table reports its cells).
-One torch thread, as a closed-loop worker runs. Prints a table beside the targets and the paper's
+One torch thread, as a closed-loop worker runs, with the closed-loop worker's heap settings
+(`wm_bench.heap.retain_freed_memory`; `--heap default` keeps glibc's, to measure what they save; the
+table reports minor page faults per call). Prints a table beside the targets and the paper's
 figures, and writes bench/results/predictors.json.
 
 ``--train-steps N`` also times N training steps of each learned model (loss, backward, Adam step;
@@ -28,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import resource
 import sys
 import time
 from wm_bench.conf import CONF_DIR
@@ -129,15 +132,18 @@ def main() -> int:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--train-steps", type=int, default=0)
     parser.add_argument("--train-scenes", type=int, default=4)
+    parser.add_argument("--heap", choices=["retain", "default"], default="retain")
     parser.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "predictors.json")
     args = parser.parse_args()
 
     import numpy as np
     import torch
 
+    from wm_bench.heap import retain_freed_memory
     from wm_bench.models.profile import build_for_timing, scene_observation, time_calls
 
     torch.set_num_threads(args.threads)
+    heap = retain_freed_memory() if args.heap == "retain" else None
     built: dict[str, tuple] = {}
     rows = []
     for name in args.models:
@@ -150,10 +156,12 @@ def main() -> int:
             model.knn_exact = name == "knn_exact"  # same index, other search
         setup = time.perf_counter() - t0
         obs = scene_observation(ROWS, model.obs_len, model.fut_len, model.frame_dt, seed=0)
+        faults0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
         t = time_calls(model, obs, args.repeats, args.warmup) * 1e3
+        scene_faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0) / (args.repeats + args.warmup)
         p50, p95 = float(np.percentile(t, 50)), float(np.percentile(t, 95))
         target = TARGET_MS.get(name)
-        scene = scene_size(model, obs)
+        scene = {**scene_size(model, obs), "minor_faults_per_call": round(scene_faults, 1)}
         if args.train_steps and getattr(model, "kind", "") == "learned":
             scene.update(train_throughput(model, args.train_steps, args.train_scenes))
         rows.append({"model": name, "p50_ms": p50, "p95_ms": p95, "mean_ms": float(t.mean()),
@@ -166,7 +174,7 @@ def main() -> int:
         tgt = "" if r["target_ms"] is None else f"< {r['target_ms']:g} {'ok' if r['meets_target'] else 'MISSED'}"
         paper = "" if r["paper_s"] is None else f"{r['paper_s']:g}"
         print(f"| {r['model']} | {r['p50_ms']:.3f} | {r['p95_ms']:.3f} | {tgt} | {paper} |")
-    res = {"scene_rows": ROWS, "repeats": args.repeats, "train_steps": args.train_steps,
+    res = {"scene_rows": ROWS, "heap": args.heap, "heap_settings": heap, "repeats": args.repeats, "train_steps": args.train_steps,
            "train_scenes": args.train_scenes, "stored": args.stored, "threads": args.threads,
            "machine": platform.platform(), "processor": platform.processor(), "torch": torch.__version__,
            "results": rows}

@@ -29,10 +29,12 @@ def main(cfg: DictConfig) -> None:
 
     from wm_bench.data.store import ScenarioStore
     from wm_bench.evaluation import evaluate_predictor, json_safe, markdown_table, predictor_for
+    from wm_bench.heap import retain_freed_memory
     from wm_bench.models.registry import model_name
 
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))
+    retain_freed_memory()
     store = ScenarioStore(root)
     model_cfg = OmegaConf.to_container(cfg.model, resolve=True)
     predictor, source = predictor_for(model_cfg, cfg.ckpt, store, cfg.split, cfg.runs_root, cfg.obs_len, cfg.fut_len)

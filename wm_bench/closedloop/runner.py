@@ -58,7 +58,10 @@ def _worker(root: str, cfg_json: str) -> _Worker:
     from wm_bench.data.store import ScenarioStore
     from wm_bench.evaluation import predictor_for
 
+    from wm_bench.heap import retain_freed_memory
+
     cfg = json.loads(cfg_json)
+    retain_freed_memory()  # the simulator's and the predictor's per-step tensors reuse freed heap
     store = ScenarioStore(root)
     params, simulator, _ = sim_params_of(store)
     predictor, source = None, "none"

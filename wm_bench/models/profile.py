@@ -27,6 +27,7 @@ import torch
 from wm_bench.conf import CONF_DIR
 from wm_bench.data.batch import AgentBatch
 from wm_bench.data.samples import HISTORY_FEATURES
+from wm_bench.heap import retain_freed_memory
 from wm_bench.models.protocol import Observation, observation_from_scenarios
 
 
@@ -156,6 +157,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = compose("profile", overrides=list(sys.argv[1:] if argv is None else argv))
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))
+    retain_freed_memory()  # as a closed-loop worker runs (wm_bench.heap)
     model_cfg = OmegaConf.to_container(cfg.model, resolve=True)
     name = model_name(model_cfg)
     predictor, source = build_for_timing(model_cfg, cfg.ckpt, cfg.runs_root, cfg.frame_dt, cfg.obs_len,
