@@ -60,6 +60,21 @@ def test_scenes_in_one_call_equal_separate_calls_and_seeds_give_bytes(cls):
 
 
 @pytest.mark.parametrize("cls", MODELS)
+def test_predict_steps_are_the_first_points_of_predict_bit_for_bit(cls):
+    # DESPOT's search and its logged rollout ask for the first point only (despot/exo.py).
+    torch.manual_seed(0)
+    m = cls(DT)
+    scen = scenes((12, 9))
+    full = m.predict(observation(scen, 5))
+    for steps in (1, 4, 30, 99):
+        short = m.predict_steps(observation(scen, 5), steps)
+        F = min(steps, 30)
+        assert short.trajectories.shape == (2, 12, 6, F, 2)
+        assert short.trajectories.tobytes() == full.trajectories[..., :F, :].copy().tobytes()
+        assert short.probabilities.tobytes() == full.probabilities.tobytes()
+
+
+@pytest.mark.parametrize("cls", MODELS)
 def test_predict_uses_the_training_features(cls):
     """predict(obs) of a scenario = forward on the loader's batch of the same tracks, with mode k
     the row's k-th draw of its scene's noise."""

@@ -124,6 +124,17 @@ def test_scenes_in_one_call_equal_separate_calls_and_seeds_give_bytes():
     assert m.predict(observation(scen, 7)).trajectories.tobytes() == joint.tobytes()
 
 
+def test_predict_steps_are_the_first_points_of_predict_bit_for_bit():
+    torch.manual_seed(0)
+    m = SocialLSTM(DT)
+    scen = scenes((12, 9))
+    full = m.predict(observation(scen, 5))
+    for steps in (1, 4, 30):
+        short = m.predict_steps(observation(scen, 5), steps)
+        assert short.trajectories.shape == (2, 12, 6, steps, 2)
+        assert short.trajectories.tobytes() == full.trajectories[..., :steps, :].copy().tobytes()
+
+
 def test_only_neighbours_inside_the_grid_change_a_prediction():
     torch.manual_seed(0)
     m = SocialLSTM(DT)

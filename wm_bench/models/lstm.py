@@ -130,10 +130,10 @@ class LSTMPredictor(nn.Module):
             e = torch.relu(nn.functional.linear(h, w, b))
         return self.head(torch.stack(hs, dim=1)).reshape(R, K, -1, 2)
 
-    def trajectories(self, batch: AgentBatch, noise: Tensor) -> Tensor:
-        """[B, K, T_fut, 2] agent-frame positions for noise [B, K, noise_dim]."""
+    def trajectories(self, batch: AgentBatch, noise: Tensor, steps: int | None = None) -> Tensor:
+        """[B, K, steps (T_fut), 2] agent-frame positions for noise [B, K, noise_dim]."""
         inp = self.inputs(batch)
-        steps = self.rollout(torch.from_numpy(inp.features).float(), noise)
+        steps = self.rollout(torch.from_numpy(inp.features).float(), noise, steps)
         return torch.from_numpy(deltas_to_positions(steps.detach().double().numpy(), inp))
 
     # --- the trainable-model interface ------------------------------------------------------------
@@ -180,12 +180,19 @@ class LSTMPredictor(nn.Module):
             st[1], st[2] = 0.0, np.inf  # the release kept a best checkpoint per rollout length
 
     # --- the Predictor protocol -------------------------------------------------------------------
-    @torch.inference_mode()
     def predict(self, obs: Observation) -> Prediction:
         """World-frame [S, N, K, T_fut, 2]; rows without history get zeros."""
+        return self.predict_steps(obs, self.fut_len)
+
+    @torch.inference_mode()
+    def predict_steps(self, obs: Observation, steps: int) -> Prediction:
+        """`predict`'s first `steps` future points, [S, N, K, steps, 2], decoding only those: a DESPOT
+        search that moves the agents to their first predicted point asks for 1 (the decoder's 30
+        steps were half the cost of a call). The noise drawn is `predict`'s, so are the points."""
         check_compatible(self, obs)
+        steps = min(max(int(steps), 1), self.fut_len)
         batch, index = observation_to_batch(obs, self.sample_config, obs_len=self.obs_len, fut_len=self.fut_len)
         S, N = obs.agent_mask.shape
         noise = scene_normals(obs.rng, S, (N, self.num_modes, self.noise_dim))[index[:, 0], index[:, 1]]
-        traj = self.trajectories(batch, torch.from_numpy(noise))
+        traj = self.trajectories(batch, torch.from_numpy(noise), steps)
         return batch_to_prediction(traj, np.full(traj.shape[:2], 1.0 / self.num_modes), batch, index, obs)

@@ -219,22 +219,26 @@ class SocialLSTM(nn.Module):
         return h, c, p_np[:, :, -1].copy(), app_np[:, :, -1].copy()
 
     def decode(self, h: Tensor, c: Tensor, p: np.ndarray, present: np.ndarray, cs: np.ndarray,
-               choose: Callable[[int, Tensor, np.ndarray], Tensor]) -> tuple[np.ndarray, Tensor]:
-        """Roll out fut_len steps from positions p [B, A, 2] (moved in place): choose(k, params [B, A, 5],
-        p) returns the own-frame displacements [B, A, 2] and moves p by them. Returns positions
-        [B, A, T_fut, 2] and the Gaussian parameters [B, A, T_fut, 5]."""
+               choose: Callable[[int, Tensor, np.ndarray], Tensor], steps: int | None = None
+               ) -> tuple[np.ndarray, Tensor]:
+        """Roll out `steps` (fut_len) steps from positions p [B, A, 2] (moved in place): choose(k, params
+        [B, A, 5], p) returns the own-frame displacements [B, A, 2] and moves p by them. Returns
+        positions [B, A, steps, 2] and the Gaussian parameters [B, A, steps, 5]."""
+        F = self.fut_len if steps is None else steps
         out_p, out_params = [], []
-        for k in range(self.fut_len):
+        for k in range(F):
             prm = self.head(h)
             d = choose(k, prm, p)
             out_p.append(p.copy())
             out_params.append(prm)
-            if k < self.fut_len - 1:
+            if k < F - 1:
                 h, c = self.step(p, d, present, cs, h, c)
         return np.stack(out_p, 2), torch.stack(out_params, 2)
 
-    def sample(self, pos: Tensor, mask: Tensor, cs: np.ndarray, noise: np.ndarray) -> np.ndarray:
-        """K joint rollouts per scene: noise [B, K, A, T_fut, 2] -> positions [B, K, A, T_fut, 2]."""
+    def sample(self, pos: Tensor, mask: Tensor, cs: np.ndarray, noise: np.ndarray, steps: int | None = None
+               ) -> np.ndarray:
+        """K joint rollouts per scene: noise [B, K, A, T_fut, 2] -> positions [B, K, A, steps (T_fut), 2]
+        (the first `steps` of the same rollouts)."""
         B, K, A = noise.shape[:3]
         h, c, p, present = self.encode(pos, mask, cs)
         z = noise.reshape(B * K, A, self.fut_len, 2).transpose(2, 0, 1, 3).copy()  # [T_fut, B*K, A, 2]
@@ -246,8 +250,9 @@ class SocialLSTM(nn.Module):
         def draw(k: int, prm: Tensor, q: np.ndarray) -> Tensor:
             return torch.from_numpy(gaussian_step(prm.detach().numpy(), z[k], cs_k, q))
 
-        traj, _ = self.decode(h.repeat_interleave(K, 0), c.repeat_interleave(K, 0), rep(p), rep(present), cs_k, draw)
-        return traj.reshape(B, K, A, self.fut_len, 2)
+        traj, _ = self.decode(h.repeat_interleave(K, 0), c.repeat_interleave(K, 0), rep(p), rep(present), cs_k, draw,
+                              steps)
+        return traj.reshape(B, K, A, traj.shape[2], 2)
 
     # --- AgentBatch: local scenes -----------------------------------------------------------------
     def local_scene(self, batch: AgentBatch) -> tuple[Tensor, Tensor, np.ndarray]:
@@ -295,10 +300,17 @@ class SocialLSTM(nn.Module):
         return (nll * ok).sum() / ok.sum().clamp(min=1)
 
     # --- the Predictor protocol -------------------------------------------------------------------
-    @torch.inference_mode()
     def predict(self, obs: Observation) -> Prediction:
         """World-frame [S, N, K, T_fut, 2], all agents of a scene rolled out jointly; rows without history get zeros."""
+        return self.predict_steps(obs, self.fut_len)
+
+    @torch.inference_mode()
+    def predict_steps(self, obs: Observation, steps: int) -> Prediction:
+        """`predict`'s first `steps` future points, [S, N, K, steps, 2], rolling out only those (a DESPOT
+        search that moves the agents to their first predicted point asks for 1: no recurrent step
+        after the history). The noise drawn is `predict`'s, so are the points."""
         check_compatible(self, obs)
+        steps = min(max(int(steps), 1), self.fut_len)
         S, N = obs.xy.shape[:2]
         xy = crop_frames(obs.xy, self.obs_len, 0.0)
         heading = crop_frames(obs.heading, self.obs_len, np.nan)
@@ -311,7 +323,7 @@ class SocialLSTM(nn.Module):
         origin = (last * live[..., None]).sum(1) / np.maximum(live.sum(1), 1)[:, None]
         pos = torch.from_numpy(np.where(mask[..., None], xy - origin[:, None, None], 0.0).astype(np.float32))
         noise = scene_normals(obs.rng, S, (N, self.num_modes, self.fut_len, 2)).transpose(0, 2, 1, 3, 4)
-        traj = self.sample(pos, torch.from_numpy(mask), cs, noise)  # [S, K, N, T_fut, 2]
+        traj = self.sample(pos, torch.from_numpy(mask), cs, noise, steps)  # [S, K, N, steps, 2]
         traj = traj.transpose(0, 2, 1, 3, 4).astype(np.float64) + origin[:, None, None, None]
         traj[~live] = 0.0  # rows without history (padding): zeros, as `adapt.batch_to_prediction` gives
         return sort_modes(traj, np.full((S, N, self.num_modes), 1.0 / self.num_modes))
