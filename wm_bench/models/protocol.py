@@ -105,6 +105,11 @@ class Predictor(Protocol):
         obs_len: history frames it consumes (it may accept shorter histories via `valid`).
         fut_len: future frames it predicts.
         num_modes: K.
+
+    Optional, for a planner that uses only the first points of each prediction (DESPOT's
+    search): ``predict_steps(obs, steps) -> Prediction`` with `steps` <= fut_len frames, which must
+    equal ``predict(obs)``'s first `steps` frames (GAMMA, LSTM and S-LSTM have it;
+    closedloop/planning/despot/exo.py asks for it when present).
     """
 
     name: str
