@@ -16,8 +16,11 @@ from wm_bench import heap
 _CYCLE = textwrap.dedent("""
     import json, resource, sys
     import numpy as np
-    from numpy._core import multiarray
-    multiarray._set_madvise_hugepage(False)  # 4 KiB pages: the fault count must not depend on THP
+    try:
+        from numpy._core.multiarray import _set_madvise_hugepage
+    except ImportError:  # numpy 1.x
+        from numpy.core.multiarray import _set_madvise_hugepage
+    _set_madvise_hugepage(False)  # 4 KiB pages: the fault count must not depend on THP
     from wm_bench.heap import retain_freed_memory
     applied = retain_freed_memory() if sys.argv[1] == "retain" else None
     def cycle():
