@@ -1,6 +1,7 @@
 """Checks shared by the scene-level model tests (LaneGCN, HOME, DSP): a model's config as train.py
-composes it, a training minADE@6 before and after overfitting one batch, and train.py's checkpoint
-predicting what the trained model does."""
+composes it, the world-frame, sorted, scene-independent prediction of two validation scenarios, the
+one training batch of a four-scenario store and a training minADE@6 before and after overfitting it,
+and train.py's checkpoint predicting what the trained model does."""
 
 from __future__ import annotations
 
@@ -24,6 +25,47 @@ def model_config(name: str, *overrides: str) -> dict:
     register_resolvers()
     with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):
         return OmegaConf.to_container(compose("train", overrides=[f"model={name}", *overrides]).model, resolve=True)
+
+
+def check_scene_prediction(model, store: Path, prob_rtol: float, sorted_tol: float):
+    """`model.predict` on the first two validation scenarios of `store`: world-frame float64
+    [S, N, 6, 30, 2], probabilities summing to 1 (within `prob_rtol`) and non-increasing (within
+    `sorted_tol`), and one call on both scenes equal to a call per scene. Returns (obs, pred)."""
+    from wm_bench.data.store import ScenarioStore
+    from wm_bench.models.protocol import observation_from_scenarios
+
+    st = ScenarioStore(store)
+    scen = [st.load(i) for i in st.scenario_ids("val")[:2]]
+    graph = st.map(scen[0].map_id)
+    obs = observation_from_scenarios(scen, graph, np.random.default_rng(0))
+    pred = model.predict(obs)
+    S, N = obs.agent_mask.shape
+    assert pred.trajectories.shape == (S, N, 6, 30, 2) and pred.trajectories.dtype == np.float64
+    np.testing.assert_allclose(pred.probabilities.sum(-1), 1.0, rtol=prob_rtol)
+    assert (np.diff(pred.probabilities, axis=-1) <= sorted_tol).all()
+    for s in range(S):  # one call on S scenes = S calls
+        alone = model.predict(observation_from_scenarios([scen[s]], graph, np.random.default_rng(0)))
+        n = scen[s].num_tracks
+        np.testing.assert_allclose(pred.trajectories[s, :n], alone.trajectories[0], rtol=0, atol=1e-3)
+    return obs, pred
+
+
+def four_scenario_batch(name: str, tmp_path: Path):
+    """The PredictorModule of config `name` (train.py's composition) and the one collated training
+    batch of a fresh four-scenario store: (cfg, module, dataset, batch)."""
+    import dataclasses
+
+    from tests.models._store import write_store
+    from wm_bench.data.scene_batch import collate_scene_graphs
+    from wm_bench.data.scene_dataset import SceneGraphDataset
+    from wm_bench.data.store import ScenarioStore
+    from wm_bench.models.module import PredictorModule
+
+    cfg = model_config(name)
+    module = PredictorModule(cfg, 0.3, 20, 30, sample_overrides=cfg["sample"], optim=cfg["optim"])
+    st = ScenarioStore(write_store(tmp_path, n_train=4, n_val=0, n_test=0))
+    ds = SceneGraphDataset(st, "train", **dataclasses.asdict(module.sample_config))
+    return cfg, module, ds, collate_scene_graphs([ds[i] for i in range(len(ds))])
 
 
 def min_ade6(model, batch, rows: torch.Tensor) -> float:

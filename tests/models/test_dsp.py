@@ -22,7 +22,8 @@ import torch
 import torch.nn.functional as F
 from scipy.spatial import cKDTree
 
-from tests.models._scene_models import check_train_py_round_trip, model_config, overfit
+from tests.models._scene_models import (check_scene_prediction, check_train_py_round_trip, four_scenario_batch,
+                                        model_config, overfit)
 from tests.models.test_train_evaluate import one_thread  # noqa: F401  (autouse fixture: one torch thread)
 from wm_bench.data.da_grid import DAGrid, collate_da_grids, lattice_edges
 from wm_bench.data.lane_nodes import LaneNodes, collate_lane_nodes, crop_lane_nodes, lane_nodes
@@ -509,39 +510,14 @@ def test_configs_build_the_published_and_the_tiny_model():
 
 
 def test_predict_is_world_frame_sorted_and_scenes_are_independent(store):
-    from wm_bench.data.store import ScenarioStore
-    from wm_bench.models.protocol import observation_from_scenarios
-
     torch.manual_seed(0)
-    st = ScenarioStore(store)
     model = DSP(0.3, **TINY, goal_radius=120.0, node_radius=50.0, da_resolution=2.0, da_radius=60.0).eval()
-    scen = [st.load(i) for i in st.scenario_ids("val")[:2]]
-    graph = st.map(scen[0].map_id)
-    obs = observation_from_scenarios(scen, graph, np.random.default_rng(0))
-    pred = model.predict(obs)
-    S, N = obs.agent_mask.shape
-    assert pred.trajectories.shape == (S, N, 6, 30, 2) and pred.trajectories.dtype == np.float64
-    np.testing.assert_allclose(pred.probabilities.sum(-1), 1.0, rtol=1e-6)
-    assert (np.diff(pred.probabilities, axis=-1) <= 1e-12).all()
-    for s in range(S):  # one call on S scenes = S calls
-        alone = model.predict(observation_from_scenarios([scen[s]], graph, np.random.default_rng(0)))
-        n = scen[s].num_tracks
-        np.testing.assert_allclose(pred.trajectories[s, :n], alone.trajectories[0], rtol=0, atol=1e-3)
+    check_scene_prediction(model, store, prob_rtol=1e-6, sorted_tol=1e-12)
 
 
 def test_tiny_config_overfits_four_scenarios(tmp_path):
-    from tests.models._store import write_store
-    from wm_bench.data.scene_batch import collate_scene_graphs
-    from wm_bench.data.scene_dataset import SceneGraphDataset
-    from wm_bench.data.store import ScenarioStore
-    from wm_bench.models.module import PredictorModule
-
     torch.manual_seed(0)
-    cfg = model_config("dsp_tiny")
-    module = PredictorModule(cfg, 0.3, 20, 30, sample_overrides=cfg["sample"], optim=cfg["optim"])
-    st = ScenarioStore(write_store(tmp_path, n_train=4, n_val=0, n_test=0))
-    ds = SceneGraphDataset(st, "train", **dataclasses.asdict(module.sample_config))
-    b = collate_scene_graphs([ds[i] for i in range(len(ds))])
+    cfg, module, ds, b = four_scenario_batch("dsp_tiny", tmp_path)
     model, opt = module.model, module.configure_optimizers()
     targets = b.target & b.future_mask.any(1) & b.future_mask[:, -1]
     assert len(ds) == 4 and targets.sum() > 20 and b.da.ctrs.shape[0] > 100

@@ -17,21 +17,20 @@ import numpy as np
 import pytest
 import torch
 
-from tests.models._scene_models import check_train_py_round_trip, model_config, overfit
+from tests.models._scene_models import (check_scene_prediction, check_train_py_round_trip, four_scenario_batch,
+                                        model_config, overfit)
 from tests.models._store import write_store
 from tests.models.test_train_evaluate import one_thread  # noqa: F401  (autouse fixture: one torch thread)
 from wm_bench.data.rasters import RASTER_CHANNELS, RasterConfig, frame_to_pixel, pixel_to_frame
 from wm_bench.data.scene_batch import SceneGraphBatch, collate_scene_graphs, extract_scene_graph
-from wm_bench.data.scene_dataset import SceneGraphDataset
-from wm_bench.data.store import ScenarioStore
 from wm_bench.data.synthetic import synthetic_scenarios, toy_lane_graph
 from wm_bench.models.home import HOME
 from wm_bench.models.home_net import (CPU_CHUNK, HOMENet, SamplerConfig, disc_sum, focal_loss,
                                       gaussian_target, heatmap_config, history_features, parameter_split, refine_fde,
                                       sample_endpoints, sample_mr, to_agent_frame, to_scene_frame)
 from wm_bench.models.lanegcn_net import count_parameters
-from wm_bench.models.module import PredictorModule, agent_frame_metrics
-from wm_bench.models.protocol import Predictor, observation_from_scenarios
+from wm_bench.models.module import agent_frame_metrics
+from wm_bench.models.protocol import Predictor
 from wm_bench.models.registry import build_predictor
 
 DT, T_OBS, T_FUT = 0.3, 20, 30
@@ -414,33 +413,17 @@ def test_configs_build_the_published_and_the_tiny_model():
 
 def test_predict_is_world_frame_sorted_and_scenes_are_independent(store):
     torch.manual_seed(0)
-    st = ScenarioStore(store)
     model = tiny(sampler="fde").eval()
-    scen = [st.load(i) for i in st.scenario_ids("val")[:2]]
-    graph = st.map(scen[0].map_id)
-    obs = observation_from_scenarios(scen, graph, np.random.default_rng(0))
-    pred = model.predict(obs)
-    S, N = obs.agent_mask.shape
-    assert pred.trajectories.shape == (S, N, 6, 30, 2) and pred.trajectories.dtype == np.float64
-    np.testing.assert_allclose(pred.probabilities.sum(-1), 1.0, rtol=1e-6)
-    assert (np.diff(pred.probabilities, axis=-1) <= 0).all()
+    obs, pred = check_scene_prediction(model, store, prob_rtol=1e-6, sorted_tol=0.0)
     # Every row with history has a raster in prediction ("eval_all"): its endpoints differ.
     has = (obs.valid & obs.agent_mask[..., None]).any(-1)
     ends = pred.trajectories[..., -1, :][has]  # [B, K, 2]
     assert (np.ptp(ends, axis=1).max(axis=-1) > 1.0).all()
-    for s in range(S):  # one call on S scenes = S calls
-        alone = model.predict(observation_from_scenarios([scen[s]], graph, np.random.default_rng(0)))
-        n = scen[s].num_tracks
-        np.testing.assert_allclose(pred.trajectories[s, :n], alone.trajectories[0], rtol=0, atol=1e-3)
 
 
 def test_tiny_config_overfits_four_scenarios(tmp_path):
     torch.manual_seed(0)
-    cfg = model_config("home_tiny")
-    module = PredictorModule(cfg, 0.3, 20, 30, sample_overrides=cfg["sample"], optim=cfg["optim"])
-    st = ScenarioStore(write_store(tmp_path, n_train=4, n_val=0, n_test=0))
-    ds = SceneGraphDataset(st, "train", **dataclasses.asdict(module.sample_config))
-    b = collate_scene_graphs([ds[i] for i in range(len(ds))])
+    cfg, module, ds, b = four_scenario_batch("home_tiny", tmp_path)
     model, opt = module.model, module.configure_optimizers()
     targets = torch.zeros(b.total_agents, dtype=torch.bool)
     targets[b.raster_agent] = True

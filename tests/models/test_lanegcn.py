@@ -17,20 +17,17 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from tests.models._scene_models import check_train_py_round_trip, model_config, overfit
+from tests.models._scene_models import (check_scene_prediction, check_train_py_round_trip, four_scenario_batch,
+                                        model_config, overfit)
 from tests.models._store import write_store
 from tests.models.test_train_evaluate import one_thread  # noqa: F401  (autouse fixture: one torch thread)
 from wm_bench.data.lane_nodes import LaneNodes, collate_lane_nodes, crop_lane_nodes, lane_nodes
 from wm_bench.data.maps.builtin import four_way
-from wm_bench.data.scene_batch import collate_scene_graphs
-from wm_bench.data.scene_dataset import SceneGraphDataset
-from wm_bench.data.store import ScenarioStore
 from wm_bench.data.types import LaneKind
 from wm_bench.models.lanegcn import LaneGCN
 from wm_bench.models.lanegcn_net import (Att, LaneConv, LaneGCNNet, LossConfig, actor_features, count_parameters,
                                          lanegcn_loss, parameter_split, scene_radius_pairs, stacked_edges)
-from wm_bench.models.module import PredictorModule
-from wm_bench.models.protocol import Predictor, observation_from_scenarios
+from wm_bench.models.protocol import Predictor
 from wm_bench.models.registry import build_predictor
 
 DT, T_OBS, T_FUT = 0.1, 20, 30
@@ -292,32 +289,16 @@ def test_configs_build_the_published_and_the_tiny_model():
 
 def test_predict_is_world_frame_sorted_and_scenes_are_independent(store):
     torch.manual_seed(0)
-    st = ScenarioStore(store)
     model = LaneGCN(0.3, n_actor=16, n_map=16, actor_channels=(8, 16, 16)).eval()
-    scen = [st.load(i) for i in st.scenario_ids("val")[:2]]
-    graph = st.map(scen[0].map_id)
-    obs = observation_from_scenarios(scen, graph, np.random.default_rng(0))
-    pred = model.predict(obs)
-    S, N = obs.agent_mask.shape
-    assert pred.trajectories.shape == (S, N, 6, 30, 2) and pred.trajectories.dtype == np.float64
-    np.testing.assert_allclose(pred.probabilities.sum(-1), 1.0, rtol=1e-9)
-    assert (np.diff(pred.probabilities, axis=-1) <= 0).all()
+    obs, pred = check_scene_prediction(model, store, prob_rtol=1e-9, sorted_tol=0.0)
     # Untrained heads predict small offsets from each agent's last position, in the world frame.
     present = obs.valid[:, :, -1]
     assert np.abs(pred.trajectories[:, :, :, 0] - obs.xy[:, :, -1][:, :, None])[present].max() < 5.0
-    for s in range(S):  # one call on S scenes = S calls
-        alone = model.predict(observation_from_scenarios([scen[s]], graph, np.random.default_rng(0)))
-        n = scen[s].num_tracks
-        np.testing.assert_allclose(pred.trajectories[s, :n], alone.trajectories[0], rtol=0, atol=1e-3)
 
 
 def test_tiny_config_overfits_four_scenarios(tmp_path):
     torch.manual_seed(0)
-    cfg = model_config("lanegcn_tiny")
-    module = PredictorModule(cfg, 0.3, 20, 30, sample_overrides=cfg["sample"], optim=cfg["optim"])
-    st = ScenarioStore(write_store(tmp_path, n_train=4, n_val=0, n_test=0))
-    ds = SceneGraphDataset(st, "train", **dataclasses.asdict(module.sample_config))
-    b = collate_scene_graphs([ds[i] for i in range(len(ds))])
+    cfg, module, ds, b = four_scenario_batch("lanegcn_tiny", tmp_path)
     model, opt = module.model, module.configure_optimizers()
     targets = b.future_mask.any(1)
     assert cfg["sample"]["node_radius"] == 50.0  # the tiny config's crop
