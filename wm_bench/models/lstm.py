@@ -133,8 +133,8 @@ class LSTMPredictor(nn.Module):
     def trajectories(self, batch: AgentBatch, noise: Tensor, steps: int | None = None) -> Tensor:
         """[B, K, steps (T_fut), 2] agent-frame positions for noise [B, K, noise_dim]."""
         inp = self.inputs(batch)
-        steps = self.rollout(torch.from_numpy(inp.features).float(), noise, steps)
-        return torch.from_numpy(deltas_to_positions(steps.detach().double().numpy(), inp))
+        deltas = self.rollout(torch.from_numpy(inp.features).float(), noise, steps)
+        return torch.from_numpy(deltas_to_positions(deltas.detach().double().numpy(), inp))
 
     # --- the trainable-model interface ------------------------------------------------------------
     def forward_batch(self, batch: AgentBatch, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
