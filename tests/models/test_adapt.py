@@ -11,7 +11,7 @@ from wm_bench.data.dataset import AgentDataset, MemorySource
 from wm_bench.data.maps.builtin import builtin_map
 from wm_bench.data.samples import SampleConfig
 from wm_bench.data.synthetic import synthetic_scenarios
-from wm_bench.models.adapt import batch_to_prediction, observation_to_batch, predict_via_batch
+from wm_bench.models.adapt import batch_to_prediction, observation_to_batch, predict_via_batch, row_positions
 from wm_bench.models.protocol import observation_from_scenarios
 
 PADDED = ("neighbors", "neighbors_mask", "neighbor_type", "lanes", "lanes_mask")
@@ -64,6 +64,23 @@ def test_history_is_cropped_or_padded_to_the_model_length(scenes):
     long, _ = observation_to_batch(obs, SampleConfig(max_lanes=0), obs_len=26)
     assert not long.history_mask[:, :6].any() and not long.history[:, :6].any()
     torch.testing.assert_close(long.history[:, 6:], full.history, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("obs_len,neighbors", [(None, 0), (8, 3), (26, 32)])
+def test_row_positions_are_the_batchs_positions_bit_for_bit(scenes, obs_len, neighbors):
+    graph, scen = scenes
+    obs = observation_from_scenarios(scen, graph, np.random.default_rng(0))
+    live = obs.agent_mask  # the search's scenes have no padding rows: pass only agent rows' frames
+    valid = obs.valid & live[..., None]
+    batch, index = observation_to_batch(obs, SampleConfig(max_lanes=0, max_neighbors=neighbors), obs_len=obs_len)
+    rp = row_positions(obs.xy, valid, obs.heading, obs_len, neighbors, 50.0)
+    assert np.array_equal(rp.index, index)
+    assert np.array_equal(rp.poses[:, :2], batch.world_from_agent[:, :2, 2].numpy())
+    assert rp.history.tobytes() == batch.history[..., :2].numpy().tobytes()
+    assert np.array_equal(rp.history_mask, batch.history_mask.numpy())
+    assert rp.neighbors.tobytes() == batch.neighbors[..., :2].contiguous().numpy().tobytes()
+    assert np.array_equal(rp.neighbors_mask, batch.neighbors_mask.numpy())
+    assert (rp.neighbors.shape[1] == 0) == (neighbors == 0)
 
 
 def test_agent_frame_futures_map_back_to_the_world(scenes):

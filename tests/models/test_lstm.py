@@ -75,6 +75,38 @@ def test_predict_steps_are_the_first_points_of_predict_bit_for_bit(cls):
 
 
 @pytest.mark.parametrize("cls", MODELS)
+def test_predict_top_rows_is_the_top_mode_of_predict_steps_bit_for_bit(cls):
+    # DESPOT's search (exo_mode=top) asks for it on the gathered histories: every row an agent, some
+    # rows partly or never observed, histories shorter and longer than obs_len.
+    torch.manual_seed(0)
+    m = cls(DT)
+    scen = scenes((12, 12))
+    base = observation(scen, 5)
+    for T in (20, 14, 26):
+        xy, valid, heading = base.xy, base.valid.copy(), base.heading
+        if T > xy.shape[2]:  # pad with older frames (valid, shifted copies of the oldest)
+            extra = T - xy.shape[2]
+            xy = np.concatenate([np.repeat(xy[:, :, :1], extra, 2), xy], 2)
+            valid = np.concatenate([np.repeat(valid[:, :, :1], extra, 2), valid], 2)
+            heading = np.concatenate([np.repeat(heading[:, :, :1], extra, 2), heading], 2)
+        xy, valid, heading = xy[:, :, -T:].copy(), valid[:, :, -T:].copy(), heading[:, :, -T:].copy()
+        valid[0, 3, : T // 2] = False
+        valid[1, 4] = False
+        obs = dataclasses.replace(base, xy=xy, valid=valid, heading=heading, agent_mask=np.ones(valid.shape[:2], bool),
+                                  velocity=np.zeros(xy.shape))
+        for steps in (1, 4, 30):
+            ra, rb = np.random.default_rng(11), np.random.default_rng(11)
+            top = m.predict_top_rows(xy, valid, heading, steps, ra, DT)
+            full = m.predict_steps(dataclasses.replace(obs, rng=rb), steps).trajectories[:, :, 0]
+            assert top.shape == (2, 12, min(steps, 30), 2) and top.dtype == np.float64
+            assert top.tobytes() == full.tobytes()
+            assert not top[1, 4].any()  # a row never observed: zeros, as predict gives
+            assert ra.integers(2**62) == rb.integers(2**62)  # the same draws
+    with pytest.raises(ValueError, match="frame_dt"):
+        m.predict_top_rows(xy, valid, heading, 1, np.random.default_rng(0), 0.3)
+
+
+@pytest.mark.parametrize("cls", MODELS)
 def test_predict_uses_the_training_features(cls):
     """predict(obs) of a scenario = forward on the loader's batch of the same tracks, with mode k
     the row's k-th draw of its scene's noise."""

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import itertools
 from types import SimpleNamespace
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -47,14 +47,17 @@ def lane_pieces(graph: LaneGraph, spacing: float, points: int) -> LanePieces:
 def _window(obs: Observation, obs_len: int | None) -> tuple[np.ndarray, ...]:
     """xy, valid, heading, velocity cropped (oldest frames dropped) or padded (invalid frames in
     front) to `obs_len` frames."""
-    arrays = (obs.xy, obs.valid, obs.heading, obs.velocity)
-    T = obs.xy.shape[2]
+    return _crop((obs.xy, obs.valid, obs.heading, obs.velocity), (0.0, False, np.nan, np.nan), obs_len)
+
+
+def _crop(arrays: tuple[np.ndarray, ...], fills: tuple[Any, ...], obs_len: int | None) -> tuple[np.ndarray, ...]:
+    """[S, N, T, ...] arrays cropped or front-padded (with `fills`) to `obs_len` frames."""
+    T = arrays[0].shape[2]
     if obs_len is None or obs_len == T:
         return arrays
     if obs_len < T:
         return tuple(a[:, :, T - obs_len:] for a in arrays)
     pad = obs_len - T
-    fills = (0.0, False, np.nan, np.nan)
     return tuple(np.concatenate([np.full(a.shape[:2] + (pad,) + a.shape[3:], f, a.dtype), a], axis=2)
                  for a, f in zip(arrays, fills))
 
@@ -121,6 +124,59 @@ def observation_to_batch(obs: Observation, config: SampleConfig = SampleConfig()
         dt=torch.full((B,), float(obs.frame_dt), dtype=torch.float64),
         scenario_ids=("",) * B, track_ids=("",) * B)
     return batch, index
+
+
+class RowPositions(NamedTuple):
+    """What `observation_to_batch` gives a position-only model, without the rest of the batch:
+    index [B, 2] (scene, row) and poses [B, 3] as there; history [B, T, 2] float32 =
+    ``history[..., :2]``, history_mask [B, T]; neighbors [B, M, T, 2] float32 = ``neighbors[..., :2]``,
+    neighbors_mask [B, M, T] (M = 0 without neighbours)."""
+
+    index: np.ndarray
+    poses: np.ndarray
+    history: np.ndarray
+    history_mask: np.ndarray
+    neighbors: np.ndarray
+    neighbors_mask: np.ndarray
+
+
+def _agent_frame_xy(pos: np.ndarray, mask: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """`state_features`' first two columns, float32, the same float64 expressions: pos [B, ..., T, 2]
+    in the frames of poses [B, 3]; zeros where mask is False."""
+    extra = (slice(None),) + (None,) * (pos.ndim - 2)
+    ox, oy, h0 = poses[:, 0][extra], poses[:, 1][extra], poses[:, 2][extra]
+    c, s = np.cos(h0), np.sin(h0)
+    x, y = pos[..., 0] - ox, pos[..., 1] - oy
+    f = np.empty(mask.shape + (2,), np.float32)
+    f[..., 0], f[..., 1] = c * x + s * y, c * y - s * x
+    f[~mask] = 0.0
+    return f
+
+
+def row_positions(xy: np.ndarray, valid: np.ndarray, heading: np.ndarray, obs_len: int | None,
+                  max_neighbors: int = 0, neighbor_radius: float = 50.0) -> RowPositions:
+    """The agent-frame positions of every row with a valid frame of scenes xy [S, N, T, 2], valid
+    [S, N, T], heading [S, N, T] (every row an agent: the search's histories), bit for bit those of
+    `observation_to_batch` with `max_neighbors` / `neighbor_radius` and no lanes; `RowPositions`.
+    A DESPOT search calls its predictor hundreds of times a step, and the batch's other features,
+    which a position-only model never reads, were a third of each call."""
+    xy, valid, heading = _crop((xy, valid, heading), (0.0, False, np.nan), obs_len)
+    S, N, T = valid.shape
+    index = np.argwhere(valid.any(axis=2)).astype(np.int64)
+    scene, row = index[:, 0], index[:, 1]
+    pos, mask = xy.reshape(S * N, T, 2), valid.reshape(S * N, T)
+    g = scene * N + row
+    poses = agent_poses(pos[g], heading.reshape(S * N, T)[g], mask[g])
+    history = _agent_frame_xy(pos[g], mask[g], poses)
+    if max_neighbors == 0:
+        return RowPositions(index, poses, history, np.ascontiguousarray(mask[g]), np.zeros((g.size, 0, T, 2), np.float32),
+                            np.zeros((g.size, 0, T), bool))
+    nb, _ = scene_neighbors(np.nan_to_num(pos[:, -1]).reshape(S, N, 2), mask[:, -1].reshape(S, N), scene, row,
+                            neighbor_radius, max_neighbors)
+    gn = scene[:, None] * N + np.maximum(nb, 0)
+    nb_mask = mask[gn] & (nb >= 0)[..., None]
+    return RowPositions(index, poses, history, np.ascontiguousarray(mask[g]), _agent_frame_xy(pos[gn], nb_mask, poses),
+                        np.ascontiguousarray(nb_mask))
 
 
 def batch_to_prediction(traj: torch.Tensor | np.ndarray, prob: torch.Tensor | np.ndarray, batch: AgentBatch,

@@ -32,8 +32,8 @@ import torch
 from torch import Tensor, nn
 
 from wm_bench.data.batch import AgentBatch
-from wm_bench.data.samples import SampleConfig
-from wm_bench.models.adapt import batch_to_prediction, observation_to_batch
+from wm_bench.data.samples import SampleConfig, world_from_agent
+from wm_bench.models.adapt import batch_to_prediction, observation_to_batch, row_positions
 from wm_bench.models.features import ArgoInputs, argoverse_inputs, deltas_to_positions, future_deltas
 from wm_bench.models.protocol import Observation, Prediction, check_compatible
 
@@ -105,11 +105,17 @@ class LSTMPredictor(nn.Module):
     # --- features and network ---------------------------------------------------------------------
     def inputs(self, batch: AgentBatch) -> ArgoInputs:
         """The Argoverse inputs [B, T_obs, 2 | 5] of a batch (in float64, like the release's)."""
-        xy, mask = batch.history[..., :2].double().numpy(), batch.history_mask.numpy()
+        return self.position_inputs(batch.history[..., :2].numpy(), batch.history_mask.numpy(),
+                                    batch.neighbors[..., :2].numpy(), batch.neighbors_mask.numpy())
+
+    def position_inputs(self, history: np.ndarray, mask: np.ndarray, neighbors: np.ndarray,
+                        neighbors_mask: np.ndarray) -> ArgoInputs:
+        """`inputs` from the batch's agent-frame positions: history [B, T, 2] float32, mask [B, T];
+        neighbors [B, M, T, 2] float32, neighbors_mask [B, M, T] (read only with social features)."""
+        xy = history.astype(np.float64)
         if not self.social:
             return argoverse_inputs(xy, mask)
-        return argoverse_inputs(xy, mask, batch.neighbors[..., :2].double().numpy(), batch.neighbors_mask.numpy(),
-                                self.frame_dt)
+        return argoverse_inputs(xy, mask, neighbors.astype(np.float64), neighbors_mask, self.frame_dt)
 
     def rollout(self, x: Tensor, noise: Tensor, steps: int | None = None) -> Tensor:
         """Encoder inputs x [R, T, F], noise [R, K, noise_dim] -> predicted deltas [R, K, steps, 2]."""
@@ -196,3 +202,29 @@ class LSTMPredictor(nn.Module):
         noise = scene_normals(obs.rng, S, (N, self.num_modes, self.noise_dim))[index[:, 0], index[:, 1]]
         traj = self.trajectories(batch, torch.from_numpy(noise), steps)
         return batch_to_prediction(traj, np.full(traj.shape[:2], 1.0 / self.num_modes), batch, index, obs)
+
+    @torch.inference_mode()
+    def predict_top_rows(self, xy: np.ndarray, valid: np.ndarray, heading: np.ndarray, steps: int,
+                         rng: np.random.Generator, frame_dt: float) -> np.ndarray:
+        """[S, N, steps, 2] float64: the top mode of `predict_steps` on scenes whose every row is an
+        agent (xy [S, N, T, 2], valid [S, N, T], heading [S, N, T]; `rng` as ``obs.rng``), bit for bit,
+        as DESPOT's search asks for it (``exo_mode=top``): the modes have uniform probabilities, so the
+        top one is the first draw. No `AgentBatch` is built (`adapt.row_positions`), nothing is sorted.
+        Every mode is still decoded: a GEMM over fewer rows may round its last rows differently. It
+        draws from `rng` what `predict_steps` draws."""
+        if abs(float(frame_dt) - self.frame_dt) > 1e-9:
+            raise ValueError(f"model {self.name!r} was trained at frame_dt {self.frame_dt} s, the search runs at "
+                             f"{frame_dt} s")
+        steps = min(max(int(steps), 1), self.fut_len)
+        cfg = self.sample_config
+        rp = row_positions(xy, valid, heading, self.obs_len, cfg.max_neighbors, cfg.neighbor_radius)
+        S, N = valid.shape[:2]
+        noise = scene_normals(rng, S, (N, self.num_modes, self.noise_dim))[rp.index[:, 0], rp.index[:, 1]]
+        inp = self.position_inputs(rp.history, rp.history_mask, rp.neighbors, rp.neighbors_mask)
+        deltas = self.rollout(torch.from_numpy(inp.features).float(), torch.from_numpy(noise), steps)
+        traj = deltas_to_positions(deltas.double().numpy(), inp)  # [B, K, steps, 2] agent frame
+        W = world_from_agent(rp.poses)
+        world = np.einsum("bij,bktj->bkti", W[:, :2, :2], traj) + W[:, None, None, :2, 2]  # as `world_prediction`
+        out = np.zeros((S, N, steps, 2))
+        out[rp.index[:, 0], rp.index[:, 1]] = world[:, 0]
+        return out

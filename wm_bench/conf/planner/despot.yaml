@@ -22,8 +22,10 @@ exo_step: first_point       # first_point: each step the agents jump to the firs
                             # the agents follow the predicted trajectory
 rollout_exo: predictor      # predictor: default-policy rollouts call the predictor every step (release) |
                             # hold_prediction: they follow the trajectory predicted at the expanded node
-kernel: auto                # auto: use the predictor's numba rollout kernel when it has one (CV, CA) and
-                            # exo_mode=top | on: require it | off: always the Predictor protocol
+kernel: auto                # auto: use the predictor's fast path for the search when it has one and
+                            # exo_mode=top: the numba rollout kernel (CV, CA) or the top-mode rows (LSTM,
+                            # slstm_features: the same numbers, bit for bit) | on: require it | off: always
+                            # the Predictor protocol
 fused: auto                 # auto: the whole search in one numba call (despot/fused.py, the same numbers)
                             # where it applies: model=gamma, hold_prediction, exo_mode=top, first_point,
                             # the virtual clock | on: require it | off: always the Python search

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 
 from wm_bench.closedloop.planning.budget import BudgetConfig, StepBudget
 from wm_bench.closedloop.planning.despot import DespotPlanner
@@ -15,6 +16,8 @@ from wm_bench.closedloop.episode import EpisodeConfig, run_world
 from wm_bench.closedloop.planning.history import History
 from wm_bench.closedloop.planning.base import PredictorFailure
 from wm_bench.models.cv import ConstantVelocity
+from wm_bench.models.lstm import LSTMPredictor
+from wm_bench.models.slstm import SocialFeaturesLSTM
 
 from tests.closedloop._toy_predictors import NaNs
 from tests.closedloop.planning.despot._scene import CAR_S, CV_PROFILE, context, cv, stopped_car_scene
@@ -94,6 +97,22 @@ def test_kernel_and_protocol_build_the_same_tree(straight, warm_sim) -> None:
                                          _budget(BudgetConfig(kind="calls", calls=200)))))
     assert outs[0].stats == outs[1].stats and outs[0].cmd_speed == outs[1].cmd_speed
     np.testing.assert_array_equal(outs[0].pred_xy, outs[1].pred_xy)
+
+
+@pytest.mark.parametrize("cls", [LSTMPredictor, SocialFeaturesLSTM])
+def test_top_mode_rows_and_protocol_build_the_same_tree(straight, warm_sim, cls) -> None:
+    # The LSTMs' fast path (predict_top_rows) draws and returns what their predict_steps does.
+    outs = []
+    for kernel in ("on", "off"):
+        torch.manual_seed(0)
+        planner = DespotPlanner(cls(0.3), kernel=kernel)
+        assert planner.use_kernel == (kernel == "on")
+        outs.append(planner.plan(context(stopped_car_scene(straight), straight, planner,
+                                         _budget(BudgetConfig(kind="calls", calls=40)))))
+    timing = ("exo_s",)
+    a, b = ({k: v for k, v in o.stats.items() if k not in timing} for o in outs)
+    assert a == b and a["tree_calls"] + a["rollout_calls"] >= 30 and outs[0].cmd_speed == outs[1].cmd_speed
+    assert outs[0].pred_xy.tobytes() == outs[1].pred_xy.tobytes()
 
 
 def test_node_cap_bounds_the_tree(straight, warm_sim) -> None:

@@ -11,6 +11,11 @@ valid [R, T] bool, window, fut_len, out [R, fut_len, 2] float64)`` and an int ``
 rows directly: no `Observation`, no mode sort, only the F points wanted. It is used with
 ``exo_mode=top`` only (sampling a mode needs the probabilities).
 
+Top-mode rows (optional, part of the kernel switch): a predictor with ``predict_top_rows(xy, valid,
+heading, steps, rng, frame_dt) -> [B, R, steps, 2]`` (the LSTMs, `wm_bench.models.lstm`) returns the
+top mode of its `predict_steps` on the gathered histories, bit for bit, without the `Observation`,
+the batch features it does not read or the modes the search does not use.
+
 Row batches (optional): a single-mode predictor with ``predict_rows(xy, valid, heading, velocity,
 object_type [R], length [R], width [R], steps) -> [B, R, steps, 2]`` (GAMMA, `model=gamma`, the
 release's data-collection model) is given the gathered histories directly, since every history of
@@ -28,9 +33,14 @@ from wm_bench.closedloop.planning.base import PredictorFailure, check_timeout
 from wm_bench.models.protocol import Observation
 
 
-def has_kernel(predictor: Any) -> bool:
+def has_rollout_kernel(predictor: Any) -> bool:
     kernel, window = getattr(predictor, "rollout_kernel", None), getattr(predictor, "rollout_window", None)
     return callable(kernel) and isinstance(window, int)
+
+
+def has_kernel(predictor: Any) -> bool:
+    """Whether the planner's ``kernel`` switch applies: a rollout kernel or top-mode rows."""
+    return has_rollout_kernel(predictor) or callable(getattr(predictor, "predict_top_rows", None))
 
 
 class ExoPredictor:
@@ -44,6 +54,9 @@ class ExoPredictor:
         self.graph, self.frame_dt, self.fut_len, self.rng = graph, float(frame_dt), int(fut_len), rng
         self.timeout_s, self.step, self.timeout_cost = timeout_s, step, timeout_cost
         self.seconds = 0.0
+        self.top_rows = getattr(predictor, "predict_top_rows", None) if use_kernel and not sample else None
+        if use_kernel and self.top_rows is None and not has_rollout_kernel(predictor):
+            raise ValueError(f"predictor {getattr(predictor, 'name', predictor)!r} has no kernel")
         rows = getattr(predictor, "predict_rows", None)
         self.rows = rows if callable(rows) and getattr(predictor, "num_modes", None) == 1 else None
         self.row_info = (np.ascontiguousarray(object_type, dtype=np.int64), np.ascontiguousarray(length, dtype=float),
@@ -57,7 +70,12 @@ class ExoPredictor:
         B, R = xy.shape[:2]
         F = max(1, min(int(steps), self.fut_len))
         t0 = time.perf_counter()
-        if self.use_kernel:
+        if self.top_rows is not None:
+            try:
+                fut = self.top_rows(xy, valid, heading, F, self.rng, self.frame_dt)
+            except Exception as exc:  # a broken model fails its episode, not the run
+                raise PredictorFailure("predictor_error", f"{type(exc).__name__}: {exc}") from exc
+        elif self.use_kernel:
             out = np.empty((B * R, F, 2))
             self.predictor.rollout_kernel(xy.reshape(B * R, -1, 2), valid.reshape(B * R, -1),
                                           self.predictor.rollout_window, F, out)

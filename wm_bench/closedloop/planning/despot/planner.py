@@ -60,7 +60,7 @@ class DespotPlanner:
         self.use_kernel = kernel != "off" and has_kernel(predictor) and self.search_cfg.exo_mode == "top"
         if kernel == "on" and not self.use_kernel:
             raise ValueError(f"despot kernel=on: predictor {getattr(predictor, 'name', predictor)!r} has no rollout "
-                             "kernel (or exo_mode=sample needs its probabilities)")
+                             "kernel or top-mode rows (or exo_mode=sample needs its probabilities)")
         self.acc, self.vel_max, self.control_freq = float(acc), float(vel_max), float(control_freq)
         self.exo_grow, self.ped_min_half = float(exo_grow), float(ped_min_half)
         self._p = {M.P_ACC: acc, M.P_VMAX: vel_max, M.P_NOISE: noise, M.P_PURSUIT: pursuit_distance,
