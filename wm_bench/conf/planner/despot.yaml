@@ -27,7 +27,8 @@ kernel: auto                # auto: use the predictor's fast path for the search
                             # slstm_features: the same numbers, bit for bit) | on: require it | off: always
                             # the Predictor protocol
 fused: auto                 # auto: the whole search in one numba call (despot/fused.py, the same numbers)
-                            # where it applies: model=gamma, hold_prediction, exo_mode=top, first_point,
+                            # where it applies: model=gamma with hold_prediction, or model=cv|ca with the
+                            # release's rollouts (rollout_exo=predictor, kernel on); exo_mode=top, first_point,
                             # the virtual clock | on: require it | off: always the Python search
 
 # Actions and ego model (ACC_SPEED, VEL_MAX, NOISE_ROBVEL; WorldSimulator::UpdateCmds)

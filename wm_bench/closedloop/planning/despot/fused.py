@@ -21,7 +21,9 @@ import wm_bench.jitcache  # noqa: F401  (before any @njit: caches keyed on all n
 from numba import njit
 
 from wm_bench.closedloop.gamma_predictor import simulate_scenes
-from wm_bench.closedloop.planning.despot.model import NUM_ACTIONS
+from wm_bench.models.ca import ca_rollout, ca_rollout_release
+from wm_bench.models.cv import cv_rollout
+from wm_bench.closedloop.planning.despot.model import NUM_ACTIONS, P_GAMMA, exo_headings, step_batch, upper_bound
 from wm_bench.closedloop.planning.despot.tree import (backup, bounds_along, choose_child, expand_children,
                                                       gather_history)
 
@@ -185,6 +187,226 @@ def run_hold(tree, n_nodes, r, hist, u, w_of_depth, cfg, fcfg, rows, g, clock, u
                                     child_start, child_n, q_rho)
                 _charge_sim(NUM_ACTIONS * S, clock, used)
                 _set_bounds(first, n, paths, path_of, 1, tree, r, u, w_of_depth, cfg, clock, used)
+                backup(b, parent, l0, lo, up, q_rho, q_lo, q_up, child_start, child_n)
+                counts[C_EXPANDED] += 1
+                progressed = True
+            b = choose_child(b, xi, K, member, lo, up, q_up, child_start, child_n)
+            if b < 0:
+                break
+        if b >= 0:
+            backup(b, parent, l0, lo, up, q_rho, q_lo, q_up, child_start, child_n)
+        if progressed:
+            counts[C_TRIALS] += 1
+        elif stop < 0:
+            stop = STOP_NO_EXPANSION
+    counts[C_NODES] = n
+    counts[C_STOP] = stop
+
+
+# -- the release's rollouts with a numba rollout kernel (CV, CA): `run_kernel` -------------------------
+# Codes of the rollout kernels `run_kernel` can call (a numba function passed as an argument would
+# compile again in every process: numba does not cache such specialisations).
+KERNELS = (cv_rollout, ca_rollout, ca_rollout_release)
+
+
+def kernel_code(kernel) -> int:
+    """The index of `kernel` in `KERNELS`, -1 for any other function."""
+    for i, k in enumerate(KERNELS):
+        if kernel is k:
+            return i
+    return -1
+
+
+@njit(cache=True)
+def _rollout_kernel(code, xy, valid, window, steps, out) -> None:
+    if code == 0:
+        cv_rollout(xy, valid, window, steps, out)
+    elif code == 1:
+        ca_rollout(xy, valid, window, steps, out)
+    else:
+        ca_rollout_release(xy, valid, window, steps, out)
+
+
+@njit(cache=True)
+def _kernel_predict(nodes, scen, n_roll, roll_xy, roll_h, tree, hist, kern, fut_out):
+    """`Search._predict` through `ExoPredictor`'s kernel branch, one step: fut_out [B, R, 1, 2] the first
+    predicted point of every row of the B (node, scenario) histories. False if any is not finite."""
+    parent, depth, ego, exo, exo_h = tree[0], tree[1], tree[5], tree[6], tree[7]
+    hist_xy, hist_valid, hist_h, hist_v, dt = hist
+    B, R, T = nodes.size, hist_xy.shape[0], hist_xy.shape[1]
+    xy, valid = np.empty((B, R, T, 2)), np.empty((B, R, T), np.bool_)
+    h, v = np.empty((B, R, T)), np.empty((B, R, T, 2))
+    gather_history(nodes, scen, n_roll, roll_xy, roll_h, parent, depth, ego, exo, exo_h, hist_xy, hist_valid, hist_h,
+                   hist_v, dt, xy, valid, h, v)
+    _rollout_kernel(kern[0], xy.reshape(B * R, T, 2), valid.reshape(B * R, T), kern[1], 1, fut_out.reshape(B * R, 1, 2))
+    return _all_finite(fut_out)
+
+
+@njit(cache=True)
+def _kernel_rollouts(nodes, scen, tree, r, hist, u, cfg, kern, clock, used, counts):
+    """`Search._rollouts`: [B] default-policy returns of live (node, scenario) pairs at one depth, the
+    exo agents moved by one kernel call per rollout step; (values, all predictions finite)."""
+    depth, ego_t, exo_t, exo_h_t = tree[1], tree[5], tree[6], tree[7]
+    hx, hy, is_ped, path, n_path, p = r[0], r[1], r[2], r[3], r[4], r[5]
+    search_depth, max_sim = cfg[0], cfg[1]
+    B = nodes.size
+    value = np.zeros(B)
+    if B == 0:
+        return value, True
+    N = exo_t.shape[2]
+    d0 = depth[nodes[0]]
+    steps = max(min(max_sim, search_depth - d0), 0)
+    ego, exo, exo_h = np.empty((B, 4)), np.empty((B, N, 2)), np.empty((B, N))
+    for b in range(B):
+        ego[b] = ego_t[nodes[b], scen[b]]
+        exo[b] = exo_t[nodes[b], scen[b]]
+        exo_h[b] = exo_h_t[nodes[b], scen[b]]
+    alive = np.ones(B, np.bool_)
+    S1 = max(steps, 1)
+    roll_xy, roll_h = np.empty((B, S1, N + 1, 2)), np.empty((B, S1, N + 1))
+    disc = 1.0
+    idx = np.empty(B, np.int64)
+    for j in range(steps):
+        A = 0
+        for b in range(B):
+            if alive[b]:
+                idx[A] = b
+                A += 1
+        if A == 0:
+            break
+        d = d0 + j
+        ix = idx[:A]
+        fut = np.empty((A, N + 1, 1, 2))
+        if not _kernel_predict(nodes[ix], scen[ix], j, roll_xy[ix], roll_h[ix], tree, hist, kern, fut):
+            return value, False
+        counts[C_ROLLOUT_CALLS] += 1
+        _charge_predictor(A * (N + 1), clock, used)
+        nxt = np.ascontiguousarray(fut[:, :N, 0])
+        seen = exo[ix]
+        nh = np.empty((A, N))
+        exo_headings(seen, exo_h[ix], nxt, nh)
+        new_ego, rew, term = np.empty((A, 4)), np.empty(A), np.empty(A, np.bool_)
+        noise = np.empty(A)
+        for i in range(A):
+            noise[i] = u[scen[ix[i]], d, 0]
+        step_batch(ego[ix], np.full(A, -1, np.int64), noise, seen, nxt, nh, hx, hy, is_ped, path, n_path, p, new_ego,
+                   rew, term)
+        _charge_sim(A, clock, used)
+        for i in range(A):
+            b = ix[i]
+            value[b] += disc * rew[i]
+            alive[b] = not term[i]
+            ego[b], exo[b], exo_h[b] = new_ego[i], nxt[i], nh[i]
+            roll_xy[b, j, :N], roll_xy[b, j, N] = nxt[i], new_ego[i, :2]
+            roll_h[b, j, :N], roll_h[b, j, N] = nh[i], new_ego[i, 2]
+        disc *= p[P_GAMMA]
+    return value, True
+
+
+@njit(cache=True)
+def _kernel_bounds(first, last, tree, r, hist, u, w_of_depth, cfg, kern, clock, used, counts) -> bool:
+    """`Search._set_bounds` without known paths (rollouts through the kernel); False on a non-finite
+    prediction."""
+    depth, member, term, ego, l0, u0, lo, up = tree[1], tree[3], tree[4], tree[5], tree[8], tree[9], tree[10], tree[11]
+    search_depth, max_sim = cfg[0], cfg[1]
+    p = r[5]
+    d = depth[first]
+    w = w_of_depth[d]
+    K = member.shape[1]
+    M = 0
+    for c in range(first, last):
+        for s in range(K):
+            if member[c, s] and not term[c, s]:
+                M += 1
+    ci, pn, ps = np.empty(M, np.int64), np.empty(M, np.int64), np.empty(M, np.int64)
+    M = 0
+    for c in range(first, last):  # np.nonzero's order: node by node, scenarios in order
+        for s in range(K):
+            if member[c, s] and not term[c, s]:
+                ci[M], pn[M], ps[M] = c - first, c, s
+                M += 1
+    vals, ok = _kernel_rollouts(pn, ps, tree, r, hist, u, cfg, kern, clock, used, counts)
+    if not ok:
+        return False
+    sum_l, sum_u = np.zeros(last - first), np.zeros(last - first)
+    for i in range(M):  # np.bincount's order
+        sum_l[ci[i]] += vals[i]
+        sum_u[ci[i]] += upper_bound(ego[pn[i], ps[i], 3], search_depth - d, p)
+    for i in range(last - first):
+        c = first + i
+        l0[c] = w * sum_l[i]
+        u0[c] = w * sum_u[i]
+        lo[c] = l0[c]
+        up[c] = max(u0[c], l0[c])
+    return True
+
+
+@njit(cache=True)
+def run_kernel(tree, n_nodes, r, hist, u, w_of_depth, cfg, fcfg, kern, clock, used, counts) -> None:
+    """`Search.run`'s bounds and trials with the release's rollouts (``rollout_exo=predictor``) and a
+    numba rollout kernel, kern = [code in `KERNELS`, window]; the other arguments as `run_hold`'s."""
+    parent, depth, action, member, term, ego, exo, exo_h, l0, u0, lo, up, q_rho, q_lo, q_up, child_start, child_n = tree
+    hx, hy, is_ped, path, n_path, p = r[0], r[1], r[2], r[3], r[4], r[5]
+    search_depth, max_trials, K, N = cfg[0], cfg[2], cfg[3], cfg[4]
+    lam, xi, target_gap = fcfg[0], fcfg[1], fcfg[2]
+    capacity = parent.size
+    n = n_nodes
+    counts[:] = 0
+    stop = -1
+    if not _kernel_bounds(0, 1, tree, r, hist, u, w_of_depth, cfg, kern, clock, used, counts):
+        counts[C_NONFINITE] = 1
+        counts[C_NODES] = n
+        return
+    live = np.empty(K, np.int64)
+    while stop < 0:
+        if max_trials >= 0 and counts[C_TRIALS] >= max_trials:
+            stop = STOP_MAX_TRIALS
+            break
+        if _exhausted(clock, used):
+            stop = STOP_BUDGET
+            break
+        if up[0] - lo[0] <= target_gap:
+            stop = STOP_GAP
+            break
+        b, progressed = 0, False
+        while depth[b] < search_depth:
+            S = 0
+            for s in range(K):
+                if member[b, s] and not term[b, s]:
+                    live[S] = s
+                    S += 1
+            if S == 0:
+                break
+            if child_start[b, 0] < 0:
+                if _exhausted(clock, used):
+                    stop = STOP_BUDGET
+                    break
+                if n + NUM_ACTIONS * S > capacity:
+                    stop = STOP_NODE_CAP
+                    break
+                # The expansion (`Search._expand` with rollout_exo=predictor): one call for the step.
+                d = depth[b]
+                lv = live[:S].copy()
+                fut = np.empty((S, N + 1, 1, 2))
+                if not _kernel_predict(np.full(S, b, np.int64), lv, 0, np.empty((S, 1, N + 1, 2)),
+                                       np.empty((S, 1, N + 1)), tree, hist, kern, fut):
+                    counts[C_NONFINITE] = 1
+                    counts[C_NODES] = n
+                    return
+                counts[C_TREE_CALLS] += 1
+                _charge_predictor(S * (N + 1), clock, used)
+                noise = np.empty(S)
+                for i in range(S):
+                    noise[i] = u[lv[i], d, 0]
+                first = n
+                n = expand_children(b, n, lv, np.ascontiguousarray(fut[:, :N, 0]), noise, w_of_depth[d], lam, hx, hy,
+                                    is_ped, path, n_path, p, parent, depth, action, member, term, ego, exo, exo_h,
+                                    child_start, child_n, q_rho)
+                _charge_sim(NUM_ACTIONS * S, clock, used)
+                if not _kernel_bounds(first, n, tree, r, hist, u, w_of_depth, cfg, kern, clock, used, counts):
+                    counts[C_NONFINITE] = 1
+                    counts[C_NODES] = n
+                    return
                 backup(b, parent, l0, lo, up, q_rho, q_lo, q_up, child_start, child_n)
                 counts[C_EXPANDED] += 1
                 progressed = True

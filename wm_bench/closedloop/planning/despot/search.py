@@ -56,8 +56,9 @@ class SearchConfig:
     exo_mode: str = "top"
     exo_step: str = "first_point"
     rollout_exo: str = "predictor"
-    # The whole search in one numba call (`fused.py`) where it applies (GAMMA's row kernel, hold_prediction,
-    # the virtual clock): the same numbers, without Python per expansion. on: fail where it does not apply.
+    # The whole search in one numba call (`fused.py`) where it applies (GAMMA's row kernel with hold_prediction,
+    # or CV / CA's rollout kernel with the release's rollouts; the virtual clock): the same numbers, without
+    # Python per expansion. on: fail where it does not apply.
     fused: str = "auto"
 
     def __post_init__(self) -> None:
@@ -116,19 +117,32 @@ class Search:
         self.fused = cfg.fused != "off" and not why_not
 
     def _why_not_fused(self) -> str:
-        """Why `fused.run_hold` cannot run this search ('' when it can)."""
+        """Why neither fused search (`fused.run_hold`, `fused.run_kernel`) can run this one ('' when one can)."""
         c, exo = self.cfg, self.exo
-        if (c.rollout_exo, c.exo_step, c.exo_mode) != ("hold_prediction", "first_point", "top"):
-            return "it needs rollout_exo=hold_prediction, exo_step=first_point, exo_mode=top"
-        if exo.use_kernel or exo.rows is None or not callable(getattr(exo.predictor, "kernel_constants", None)):
-            return f"predictor {getattr(exo.predictor, 'name', exo.predictor)!r} is not GAMMA's row kernel"
+        if (c.exo_step, c.exo_mode) != ("first_point", "top"):
+            return "it needs exo_step=first_point, exo_mode=top"
+        if c.rollout_exo == "hold_prediction":
+            if exo.use_kernel or exo.rows is None or not callable(getattr(exo.predictor, "kernel_constants", None)):
+                return (f"with rollout_exo=hold_prediction the predictor must be GAMMA's row kernel, not "
+                        f"{getattr(exo.predictor, 'name', exo.predictor)!r}")
+            largest = self.K  # the root's call; rollouts follow the predictions
+        else:
+            if not exo.use_kernel or exo.top_rows is not None or self._kernel() is None:
+                return (f"with rollout_exo=predictor the predictor must use a rollout kernel of fused.KERNELS (CV, "
+                        f"CA; kernel=auto|on), not {getattr(exo.predictor, 'name', exo.predictor)!r}")
+            largest = NUM_ACTIONS * self.K  # the rollouts of one expansion's children
         if self.budget is not None and self.budget.cfg.clock != "virtual":
             return "a wall-clock budget cannot be read inside numba"
-        if exo.timeout_s is not None:  # the largest call (K scenes) is the one that could time out
-            rows = self.K * (self.N + 1)
+        if exo.timeout_s is not None:
+            rows = largest * (self.N + 1)
             if exo.timeout_cost is None or float(exo.timeout_cost(rows)) > exo.timeout_s:
                 return "a predictor call could time out"
         return ""
+
+    def _kernel(self) -> np.ndarray | None:
+        """[code in `fused.KERNELS`, window] of the predictor's rollout kernel, None for another one."""
+        code = fused.kernel_code(getattr(self.exo.predictor, "rollout_kernel", None))
+        return None if code < 0 else np.array([code, int(self.exo.predictor.rollout_window)], np.int64)
 
     # -- the predictor ------------------------------------------------------------------------------
     def _predict(self, nodes: np.ndarray, scen: np.ndarray, n_roll: int, roll_xy: np.ndarray, roll_h: np.ndarray,
@@ -293,9 +307,10 @@ class Search:
                 self._trial()
 
     def _run_fused(self) -> None:
-        """`_run_python`'s search as one `fused.run_hold` call; the budget's clock is charged the same
-        amounts in the same order, and the predictor's seconds are the whole call's (the GAMMA solves
-        cannot be timed apart inside it)."""
+        """`_run_python`'s search as one `fused.run_hold` (GAMMA, hold_prediction) or `fused.run_kernel`
+        (a rollout kernel, the release's rollouts) call; the budget's clock is charged the same amounts
+        in the same order, and the predictor's seconds are the whole call's (its calls cannot be timed
+        apart inside it)."""
         t, r, c, b = self.tree, self.root, self.cfg, self.budget
         if b is None:
             clock, used = np.array([fused.NO_BUDGET, 0, 0, 0, 0, 0, 0.0]), np.zeros(3, np.int64)
@@ -307,11 +322,15 @@ class Search:
         cfg = np.array([c.search_depth, c.max_policy_sim_len, -1 if c.max_trials is None else c.max_trials, self.K,
                         self.N, self.exo.fut_len], np.int64)
         counts = np.zeros(7, np.int64)
+        rr = (r.hx, r.hy, r.is_ped, r.path, r.path.shape[0], self.p)
+        hist = (r.hist_xy, r.hist_valid, r.hist_h, r.hist_v, float(self.p[0]))
+        fcfg = np.array([c.pruning_constant, c.xi, c.target_gap])
         t0 = time.perf_counter()
-        fused.run_hold(tree, t.n, (r.hx, r.hy, r.is_ped, r.path, r.path.shape[0], self.p),
-                       (r.hist_xy, r.hist_valid, r.hist_h, r.hist_v, float(self.p[0])), self.u, w_of_depth, cfg,
-                       np.array([c.pruning_constant, c.xi, c.target_gap]), self.exo.row_info,
-                       self.exo.predictor.kernel_constants(), clock, used, counts)
+        if c.rollout_exo == "hold_prediction":
+            fused.run_hold(tree, t.n, rr, hist, self.u, w_of_depth, cfg, fcfg, self.exo.row_info,
+                           self.exo.predictor.kernel_constants(), clock, used, counts)
+        else:
+            fused.run_kernel(tree, t.n, rr, hist, self.u, w_of_depth, cfg, fcfg, self._kernel(), clock, used, counts)
         self.exo.seconds += time.perf_counter() - t0
         t.n = int(counts[fused.C_NODES])
         for key, i in (("trials", fused.C_TRIALS), ("expanded", fused.C_EXPANDED), ("tree_calls", fused.C_TREE_CALLS),
