@@ -245,7 +245,9 @@ def _kernel_predict(nodes, scen, n_roll, roll_xy, roll_h, tree, hist, kern, fut_
 @njit(cache=True)
 def _kernel_rollouts(nodes, scen, tree, r, hist, u, cfg, kern, clock, used, counts):
     """`Search._rollouts`: [B] default-policy returns of live (node, scenario) pairs at one depth, the
-    exo agents moved by one kernel call per rollout step; (values, all predictions finite)."""
+    exo agents moved by one kernel call per rollout step; (values, all predictions finite). The pairs
+    still running are kept at the front of the arrays, in their order (`Search._rollouts`' flatnonzero),
+    so a call reads its histories in place."""
     depth, ego_t, exo_t, exo_h_t = tree[1], tree[5], tree[6], tree[7]
     hx, hy, is_ped, path, n_path, p = r[0], r[1], r[2], r[3], r[4], r[5]
     search_depth, max_sim = cfg[0], cfg[1]
@@ -261,44 +263,43 @@ def _kernel_rollouts(nodes, scen, tree, r, hist, u, cfg, kern, clock, used, coun
         ego[b] = ego_t[nodes[b], scen[b]]
         exo[b] = exo_t[nodes[b], scen[b]]
         exo_h[b] = exo_h_t[nodes[b], scen[b]]
-    alive = np.ones(B, np.bool_)
+    who, nd, sc = np.arange(B), nodes.copy(), scen.copy()
     S1 = max(steps, 1)
     roll_xy, roll_h = np.empty((B, S1, N + 1, 2)), np.empty((B, S1, N + 1))
+    fut, nh, new_ego = np.empty((B, N + 1, 1, 2)), np.empty((B, N)), np.empty((B, 4))
+    nxt, rew, term, noise = np.empty((B, N, 2)), np.empty(B), np.empty(B, np.bool_), np.empty(B)
+    actions = np.full(B, -1, np.int64)
     disc = 1.0
-    idx = np.empty(B, np.int64)
+    A = B
     for j in range(steps):
-        A = 0
-        for b in range(B):
-            if alive[b]:
-                idx[A] = b
-                A += 1
         if A == 0:
             break
         d = d0 + j
-        ix = idx[:A]
-        fut = np.empty((A, N + 1, 1, 2))
-        if not _kernel_predict(nodes[ix], scen[ix], j, roll_xy[ix], roll_h[ix], tree, hist, kern, fut):
+        if not _kernel_predict(nd[:A], sc[:A], j, roll_xy[:A], roll_h[:A], tree, hist, kern, fut[:A]):
             return value, False
         counts[C_ROLLOUT_CALLS] += 1
         _charge_predictor(A * (N + 1), clock, used)
-        nxt = np.ascontiguousarray(fut[:, :N, 0])
-        seen = exo[ix]
-        nh = np.empty((A, N))
-        exo_headings(seen, exo_h[ix], nxt, nh)
-        new_ego, rew, term = np.empty((A, 4)), np.empty(A), np.empty(A, np.bool_)
-        noise = np.empty(A)
         for i in range(A):
-            noise[i] = u[scen[ix[i]], d, 0]
-        step_batch(ego[ix], np.full(A, -1, np.int64), noise, seen, nxt, nh, hx, hy, is_ped, path, n_path, p, new_ego,
-                   rew, term)
+            nxt[i] = fut[i, :N, 0]
+            noise[i] = u[sc[i], d, 0]
+        exo_headings(exo[:A], exo_h[:A], nxt[:A], nh[:A])
+        step_batch(ego[:A], actions[:A], noise[:A], exo[:A], nxt[:A], nh[:A], hx, hy, is_ped, path, n_path, p,
+                   new_ego[:A], rew[:A], term[:A])
         _charge_sim(A, clock, used)
+        k = 0
         for i in range(A):
-            b = ix[i]
-            value[b] += disc * rew[i]
-            alive[b] = not term[i]
-            ego[b], exo[b], exo_h[b] = new_ego[i], nxt[i], nh[i]
-            roll_xy[b, j, :N], roll_xy[b, j, N] = nxt[i], new_ego[i, :2]
-            roll_h[b, j, :N], roll_h[b, j, N] = nh[i], new_ego[i, 2]
+            value[who[i]] += disc * rew[i]
+            if term[i]:
+                continue
+            if k != i:  # keep the running pairs in front, in order
+                roll_xy[k, :j] = roll_xy[i, :j]
+                roll_h[k, :j] = roll_h[i, :j]
+                who[k], nd[k], sc[k] = who[i], nd[i], sc[i]
+            ego[k], exo[k], exo_h[k] = new_ego[i], nxt[i], nh[i]
+            roll_xy[k, j, :N], roll_xy[k, j, N] = nxt[i], new_ego[i, :2]
+            roll_h[k, j, :N], roll_h[k, j, N] = nh[i], new_ego[i, 2]
+            k += 1
+        A = k
         disc *= p[P_GAMMA]
     return value, True
 
