@@ -199,6 +199,24 @@ def test_batching_over_scenes_equals_one_call_per_scene(cls):
     np.testing.assert_allclose(pred.probabilities.sum(-1), 1.0)
 
 
+@pytest.mark.parametrize("backend", ["faiss", "numba"])
+def test_a_rows_prediction_is_its_own_history_alone_bit_for_bit(backend):
+    # `rows_independent` (what DESPOT's search relies on to predict a repeated history once): a row
+    # alone, among others, or in another scene gives the same bits. Not S-KNN: its rows see each other.
+    assert not SocialKNN(DT).rows_independent
+    model = _fit(KNearestNeighbors(DT, index_backend=backend), _scenes(80, 5))
+    assert model.rows_independent
+    q = _scenes(4, 7, seed=3)[:, :, :T]
+    valid = np.random.default_rng(1).random((4, 7, T)) > 0.15
+    valid[:, :, -1] = True
+    together = model.predict(make_obs(q, valid)).trajectories
+    flat = model.predict(make_obs(q.reshape(1, 28, T, 2), valid.reshape(1, 28, T))).trajectories
+    assert flat.reshape(together.shape).tobytes() == together.tobytes()
+    for s, n in ((0, 0), (2, 5), (3, 6)):
+        alone = model.predict(make_obs(q[s : s + 1, n : n + 1], valid[s : s + 1, n : n + 1])).trajectories
+        assert alone[0, 0].tobytes() == together[s, n].tobytes()
+
+
 def test_checkpoint_round_trip_and_mismatch():
     xy = _scenes(40, 5)
     model = _fit(SocialKNN(DT, standardize=True), xy)

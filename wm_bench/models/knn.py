@@ -105,6 +105,13 @@ class KNearestNeighbors(torch.nn.Module):
         return self.obs_len * (5 if self.social else 2)
 
     @property
+    def rows_independent(self) -> bool:
+        """Whether a row's prediction is its own history's alone, bit for bit whatever else the call
+        holds (no neighbours, nothing drawn; the scan and the re-rank are per query, tested): a
+        caller may predict a repeated history once (DESPOT's search, `despot/exo.py`)."""
+        return not self.social
+
+    @property
     def num_stored(self) -> int:
         return int(self.train_inputs.shape[0])
 

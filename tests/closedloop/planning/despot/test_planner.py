@@ -16,6 +16,7 @@ from wm_bench.closedloop.episode import EpisodeConfig, run_world
 from wm_bench.closedloop.planning.history import History
 from wm_bench.closedloop.planning.base import PredictorFailure
 from wm_bench.models.cv import ConstantVelocity
+from wm_bench.models.knn import KNearestNeighbors
 from wm_bench.models.lstm import LSTMPredictor
 from wm_bench.models.slstm import SocialFeaturesLSTM
 
@@ -112,6 +113,26 @@ def test_top_mode_rows_and_protocol_build_the_same_tree(straight, warm_sim, cls)
     timing = ("exo_s",)
     a, b = ({k: v for k, v in o.stats.items() if k not in timing} for o in outs)
     assert a == b and a["tree_calls"] + a["rollout_calls"] >= 30 and outs[0].cmd_speed == outs[1].cmd_speed
+    assert outs[0].pred_xy.tobytes() == outs[1].pred_xy.tobytes()
+
+
+def test_distinct_rows_and_protocol_build_the_same_tree(straight, warm_sim) -> None:
+    # KNN (rows_independent): each distinct row history predicted once per step, the ego's row skipped.
+    rng = np.random.default_rng(0)
+    speed = rng.uniform(0.0, 1.5, (400, 1, 1)) * (rng.random((400, 1, 1)) < 0.7)  # some stand still
+    hist = np.cumsum(speed * [1.0, 0.0] + rng.normal(0.0, 0.02, (400, 50, 2)) * (speed > 0), axis=1)
+    knn = KNearestNeighbors(0.3).fit(hist[:, :20], np.ones((400, 20), bool), hist[:, 20:])
+    outs, asked = [], []
+    for kernel in ("on", "off"):
+        planner = DespotPlanner(knn, kernel=kernel)
+        ctx = context(stopped_car_scene(straight), straight, planner, _budget(BudgetConfig(kind="calls", calls=300)))
+        search, _ = planner.make_search(ctx)
+        assert (search.exo.memo is not None) == (kernel == "on")
+        outs.append(planner.plan(ctx))
+        asked.append(outs[-1].stats["tree_calls"] + outs[-1].stats["rollout_calls"])
+    a, b = outs[0].stats, outs[1].stats
+    assert a == b, {k: (a[k], b.get(k)) for k in a if a[k] != b.get(k)}
+    assert a["trials"] >= 3 and asked[0] >= 200 and outs[0].cmd_speed == outs[1].cmd_speed
     assert outs[0].pred_xy.tobytes() == outs[1].pred_xy.tobytes()
 
 

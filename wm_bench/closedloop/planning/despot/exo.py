@@ -16,6 +16,13 @@ heading, steps, rng, frame_dt) -> [B, R, steps, 2]`` (the LSTMs, `wm_bench.model
 top mode of its `predict_steps` on the gathered histories, bit for bit, without the `Observation`,
 the batch features it does not read or the modes the search does not use.
 
+Distinct rows (optional, part of the kernel switch): a predictor whose ``rows_independent`` is
+true (KNN: a row's prediction depends on its own history alone, bit for bit) is asked once per
+planning step for each distinct row history, through the protocol. A non-interactive predictor
+moves every exo agent the same way in every node and scenario at one depth, so after the first
+calls at a depth only the ego's rows are new, and the search does not read the ego's row at all
+(``need_ego=False``: its points are left at zero).
+
 Row batches (optional): a single-mode predictor with ``predict_rows(xy, valid, heading, velocity,
 object_type [R], length [R], width [R], steps) -> [B, R, steps, 2]`` (GAMMA, `model=gamma`, the
 release's data-collection model) is given the gathered histories directly, since every history of
@@ -39,8 +46,9 @@ def has_rollout_kernel(predictor: Any) -> bool:
 
 
 def has_kernel(predictor: Any) -> bool:
-    """Whether the planner's ``kernel`` switch applies: a rollout kernel or top-mode rows."""
-    return has_rollout_kernel(predictor) or callable(getattr(predictor, "predict_top_rows", None))
+    """Whether the planner's ``kernel`` switch applies: a rollout kernel, top-mode rows or distinct rows."""
+    return (has_rollout_kernel(predictor) or callable(getattr(predictor, "predict_top_rows", None))
+            or bool(getattr(predictor, "rows_independent", False)))
 
 
 class ExoPredictor:
@@ -55,7 +63,10 @@ class ExoPredictor:
         self.timeout_s, self.step, self.timeout_cost = timeout_s, step, timeout_cost
         self.seconds = 0.0
         self.top_rows = getattr(predictor, "predict_top_rows", None) if use_kernel and not sample else None
-        if use_kernel and self.top_rows is None and not has_rollout_kernel(predictor):
+        distinct = use_kernel and not sample and self.top_rows is None and not has_rollout_kernel(predictor) and \
+            bool(getattr(predictor, "rows_independent", False))
+        self.memo: dict[bytes, np.ndarray] | None = {} if distinct else None  # row history -> [fut_len, 2]
+        if use_kernel and self.top_rows is None and self.memo is None and not has_rollout_kernel(predictor):
             raise ValueError(f"predictor {getattr(predictor, 'name', predictor)!r} has no kernel")
         rows = getattr(predictor, "predict_rows", None)
         self.rows = rows if callable(rows) and getattr(predictor, "num_modes", None) == 1 else None
@@ -63,10 +74,11 @@ class ExoPredictor:
                           np.ascontiguousarray(width, dtype=float))
 
     def __call__(self, xy: np.ndarray, valid: np.ndarray, heading: np.ndarray, vel: np.ndarray, steps: int,
-                 u_mode: np.ndarray | None) -> np.ndarray:
+                 u_mode: np.ndarray | None, need_ego: bool = True) -> np.ndarray:
         """[B, N + 1, F, 2] futures (their first F = min(steps, fut_len) points) of histories
         xy [B, N + 1, T, 2] etc.; u_mode [B, N + 1] uniforms pick each row's mode when sampling (None:
-        the most likely mode)."""
+        the most likely mode). need_ego=False: the caller does not read the ego's row (last), which
+        may then be left at zero."""
         B, R = xy.shape[:2]
         F = max(1, min(int(steps), self.fut_len))
         t0 = time.perf_counter()
@@ -75,6 +87,8 @@ class ExoPredictor:
                 fut = self.top_rows(xy, valid, heading, F, self.rng, self.frame_dt)
             except Exception as exc:  # a broken model fails its episode, not the run
                 raise PredictorFailure("predictor_error", f"{type(exc).__name__}: {exc}") from exc
+        elif self.memo is not None:
+            fut = self._distinct(xy, valid, heading, vel, F, need_ego)
         elif self.use_kernel:
             out = np.empty((B * R, F, 2))
             self.predictor.rollout_kernel(xy.reshape(B * R, -1, 2), valid.reshape(B * R, -1),
@@ -93,6 +107,41 @@ class ExoPredictor:
             raise PredictorFailure("predictor_nan", f"non-finite prediction in the search at step {self.step}")
         check_timeout(self.timeout_s, self.timeout_cost, B * R, seconds, self.step)  # B x R rows, as charged
         return fut
+
+    def _distinct(self, xy: np.ndarray, valid: np.ndarray, heading: np.ndarray, vel: np.ndarray, steps: int,
+                  need_ego: bool) -> np.ndarray:
+        """The top mode's first `steps` points of each row, each distinct row history (its bits)
+        predicted once per planning step: the new ones in one protocol call of one scene."""
+        B, R, T = valid.shape
+        rows = R if need_ego else R - 1
+        bits = np.concatenate([np.ascontiguousarray(xy[:, :rows]).view(np.uint64).reshape(B * rows, 2 * T),
+                               valid[:, :rows].reshape(B * rows, T).astype(np.uint64)], axis=1)
+        uniq, first, inverse = np.unique(bits, axis=0, return_index=True, return_inverse=True)
+        keys = [u.tobytes() for u in uniq]
+        new = [i for i, k in enumerate(keys) if k not in self.memo]
+        if new:
+            src = first[new]
+            b, r = src // rows, src % rows
+            pick = lambda a: np.ascontiguousarray(a[b, r][None])  # noqa: E731  (one scene of the new rows)
+            M = len(new)
+            obs = Observation(xy=pick(xy), valid=pick(valid), heading=pick(heading), velocity=pick(vel),
+                              object_type=self.object_type[r][None].copy(), agent_mask=np.ones((1, M), bool),
+                              ego_row=np.zeros(1, np.int64), frame_dt=self.frame_dt, fut_len=self.fut_len,
+                              graph=self.graph, rng=self.rng, length=self.length[r][None].copy(),
+                              width=self.width[r][None].copy())
+            try:
+                traj = self.predictor.predict(obs).trajectories
+            except Exception as exc:  # a broken model fails its episode, not the run
+                raise PredictorFailure("predictor_error", f"{type(exc).__name__}: {exc}") from exc
+            if traj.shape[:2] != (1, M) or traj.shape[3] != self.fut_len or traj.shape[4:] != (2,):
+                raise PredictorFailure("predictor_error", f"prediction of shape {traj.shape}, expected "
+                                       f"[1, {M}, K, {self.fut_len}, 2]")
+            for j, i in enumerate(new):
+                self.memo[keys[i]] = traj[0, j, 0]
+        table = np.stack([self.memo[k][:steps] for k in keys])
+        out = np.zeros((B, R, steps, 2))
+        out[:, :rows] = table[inverse.reshape(-1)].reshape(B, rows, steps, 2)
+        return out
 
     def _protocol(self, xy: np.ndarray, valid: np.ndarray, heading: np.ndarray, vel: np.ndarray,
                   u_mode: np.ndarray | None, steps: int) -> np.ndarray:

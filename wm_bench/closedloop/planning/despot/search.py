@@ -156,7 +156,7 @@ class Search:
         gather_history(nodes, scen, n_roll, roll_xy, roll_h, t.parent, t.depth, t.ego, t.exo, t.exo_h, r.hist_xy,
                        r.hist_valid, r.hist_h, r.hist_v, float(self.p[0]), xy, valid, h, v)
         u_mode = self.u[scen, min(depth, self.d_max - 1), 1:] if self.cfg.exo_mode == "sample" else None
-        fut = self.exo(xy, valid, h, v, steps, u_mode)
+        fut = self.exo(xy, valid, h, v, steps, u_mode, need_ego=False)  # the search moves the ego itself
         self.counts[kind] += 1
         if self.budget is not None:
             self.budget.charge_predictor(B * R)
