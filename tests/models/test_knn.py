@@ -199,20 +199,40 @@ def test_batching_over_scenes_equals_one_call_per_scene(cls):
     np.testing.assert_allclose(pred.probabilities.sum(-1), 1.0)
 
 
+def test_the_index_rotation_of_a_query_does_not_depend_on_its_batch():
+    # BLAS's product gives a row other bits alone than among 105 rows (every row, measured here), and
+    # among exactly tied stored samples those bits chose the neighbours.
+    model = _fit(KNearestNeighbors(DT), _scenes(40, 5))
+    index = model._state()[4]
+    x = np.random.default_rng(2).normal(size=(105, model.input_dim))
+    both = index.rotate32(x)
+    for i in (0, 1, 7, 50, 104):
+        assert index.rotate32(x[i : i + 1]).tobytes() == both[i : i + 1].tobytes()
+    np.testing.assert_allclose(both, index.rotate(x), rtol=0, atol=1e-3)
+
+
 @pytest.mark.parametrize("backend", ["faiss", "numba"])
 def test_a_rows_prediction_is_its_own_history_alone_bit_for_bit(backend):
     # `rows_independent` (what DESPOT's search relies on to predict a repeated history once): a row
     # alone, among others, or in another scene gives the same bits. Not S-KNN: its rows see each other.
+    # Stored standing tracks tie exactly with a query seen at one frame (all features zero): which of
+    # them it gets must not depend on its place in the batch (BLAS's rotation made it, 2026-12-24).
     assert not SocialKNN(DT).rows_independent
-    model = _fit(KNearestNeighbors(DT, index_backend=backend), _scenes(80, 5))
+    scen = _scenes(80, 5)
+    scen[:10] = scen[:10, :, -1:]  # 50 standing tracks
+    model = _fit(KNearestNeighbors(DT, index_backend=backend), scen)
     assert model.rows_independent
-    q = _scenes(4, 7, seed=3)[:, :, :T]
-    valid = np.random.default_rng(1).random((4, 7, T)) > 0.15
+    q = _scenes(5, 21, seed=3)[:, :, :T]
+    valid = np.random.default_rng(1).random((5, 21, T)) > 0.15
     valid[:, :, -1] = True
+    valid[:, 2:20:3, :-1] = False  # one frame: ties
+    q[:, 2:20:3] = q[0, 2:20:3]  # the same histories in every scene
     together = model.predict(make_obs(q, valid)).trajectories
-    flat = model.predict(make_obs(q.reshape(1, 28, T, 2), valid.reshape(1, 28, T))).trajectories
+    flat = model.predict(make_obs(q.reshape(1, 105, T, 2), valid.reshape(1, 105, T))).trajectories
     assert flat.reshape(together.shape).tobytes() == together.tobytes()
-    for s, n in ((0, 0), (2, 5), (3, 6)):
+    for n in range(2, 20, 3):  # the same history, the same answer
+        assert len({together[s, n].tobytes() for s in range(5)}) == 1
+    for s, n in ((0, 0), (2, 5), (3, 6), (1, 2), (4, 17)):
         alone = model.predict(make_obs(q[s : s + 1, n : n + 1], valid[s : s + 1, n : n + 1])).trajectories
         assert alone[0, 0].tobytes() == together[s, n].tobytes()
 

@@ -68,6 +68,25 @@ def resolve_backend(backend: str) -> str:
 
 
 @njit(cache=True)
+def _project32(x: np.ndarray, mean: np.ndarray, w: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover
+    """out [Q, E] = (x - mean) @ w in float32 (x [Q, D], mean [D], w [D, E]), every row summed over d in
+    the same order. A BLAS product's bits for a row depend on where the row falls in its blocking, i.e.
+    on the batch; here they do not."""
+    Q, D = x.shape
+    E = w.shape[1]
+    row = np.empty(D, np.float32)
+    for q in range(Q):
+        for d in range(D):
+            row[d] = x[q, d] - mean[d]
+        for e in range(E):
+            out[q, e] = np.float32(0.0)
+        for d in range(D):
+            xd = row[d]
+            for e in range(E):
+                out[q, e] += xd * w[d, e]
+
+
+@njit(cache=True)
 def _rerank_kernel(base: np.ndarray, queries: np.ndarray, cand: np.ndarray, k: int, idx: np.ndarray,
                    dist: np.ndarray) -> None:
     Q, c = cand.shape
@@ -235,6 +254,7 @@ class IVFIndex:
         self.starts = np.searchsorted(self.cells[perm], np.arange(centroids.shape[0] + 1)).astype(np.int64)
         self._mean32, self._axes32 = mean.astype(np.float32), axes.astype(np.float32)
         self._c32 = np.ascontiguousarray(centroids.T, dtype=np.float32)  # [c, C]
+        self._zero32 = np.zeros(self._c32.shape[0], np.float32)
         self._csq = np.einsum("cd,cd->c", centroids, centroids).astype(np.float32)
         self._build_scan()
 
@@ -281,13 +301,19 @@ class IVFIndex:
         return (x.astype(np.float64) - self.mean) @ self.axes
 
     def rotate32(self, x: np.ndarray) -> np.ndarray:
-        """`rotate` in float32: what the scan compares (a shortlist, re-ranked in float64)."""
-        return (x.astype(np.float32) - self._mean32) @ self._axes32
+        """`rotate` in float32: what the scan compares (a shortlist, re-ranked in float64). Row by row
+        in one fixed order (`_project32`), so that a query's coordinates, hence its neighbours among
+        exactly tied stored samples, do not depend on the queries beside it."""
+        out = np.empty((x.shape[0], self._axes32.shape[1]), np.float32)
+        _project32(np.ascontiguousarray(x, dtype=np.float32), self._mean32, self._axes32, out)
+        return out
 
     def probe(self, zq: np.ndarray, nprobe: int) -> np.ndarray:
         """[Q, nprobe] the cells nearest each rotated query, nearest first (float32 distances)."""
         C, c = self.centroids.shape
-        d = self._csq[None, :] - 2.0 * (np.asarray(zq[:, :c], np.float32) @ self._c32)
+        dot = np.empty((zq.shape[0], C), np.float32)
+        _project32(np.ascontiguousarray(zq[:, :c], dtype=np.float32), self._zero32[:c], self._c32, dot)
+        d = self._csq[None, :] - 2.0 * dot
         if nprobe >= C:
             return np.ascontiguousarray(np.argsort(d, axis=1, kind="stable"))
         sel = np.argpartition(d, nprobe - 1, axis=1)[:, :nprobe]
