@@ -134,6 +134,17 @@ def test_distinct_rows_and_protocol_build_the_same_tree(straight, warm_sim) -> N
     assert a == b, {k: (a[k], b.get(k)) for k in a if a[k] != b.get(k)}
     assert a["trials"] >= 3 and asked[0] >= 200 and outs[0].cmd_speed == outs[1].cmd_speed
     assert outs[0].pred_xy.tobytes() == outs[1].pred_xy.tobytes()
+    exo = planner.make_search(ctx)[0].exo  # kernel=off: the protocol; now the same model's distinct rows
+    fast = type(exo)(knn, use_kernel=True, sample=False, object_type=exo.object_type, length=exo.length,
+                     width=exo.width, graph=exo.graph, frame_dt=0.3, fut_len=30, rng=exo.rng, timeout_s=None, step=0)
+    hist = search.root
+    xy, valid = np.repeat(hist.hist_xy[None], 3, 0), np.repeat(hist.hist_valid[None], 3, 0)
+    h, v = np.repeat(hist.hist_h[None], 3, 0), np.repeat(hist.hist_v[None], 3, 0)
+    assert fast(xy, valid, h, v, 4, None).tobytes() == exo(xy, valid, h, v, 4, None).tobytes()
+    skip = fast(xy, valid, h, v, 4, None, need_ego=False)
+    assert not skip[:, -1].any() and skip[:, :-1].tobytes() == exo(xy, valid, h, v, 4, None)[:, :-1].tobytes()
+    ego = fast(xy[:, -1:], valid[:, -1:], h[:, -1:], v[:, -1:], 1, None, need_ego=False)  # nobody observed
+    assert ego.shape == (3, 1, 1, 2) and not ego.any()
 
 
 def test_node_cap_bounds_the_tree(straight, warm_sim) -> None:

@@ -114,6 +114,9 @@ class ExoPredictor:
         predicted once per planning step: the new ones in one protocol call of one scene."""
         B, R, T = valid.shape
         rows = R if need_ego else R - 1
+        out = np.zeros((B, R, steps, 2))
+        if B * rows == 0:  # nobody observed: only the ego's row, which the search does not read
+            return out
         bits = np.concatenate([np.ascontiguousarray(xy[:, :rows]).view(np.uint64).reshape(B * rows, 2 * T),
                                valid[:, :rows].reshape(B * rows, T).astype(np.uint64)], axis=1)
         uniq, first, inverse = np.unique(bits, axis=0, return_index=True, return_inverse=True)
@@ -139,7 +142,6 @@ class ExoPredictor:
             for j, i in enumerate(new):
                 self.memo[keys[i]] = traj[0, j, 0]
         table = np.stack([self.memo[k][:steps] for k in keys])
-        out = np.zeros((B, R, steps, 2))
         out[:, :rows] = table[inverse.reshape(-1)].reshape(B, rows, steps, 2)
         return out
 
