@@ -237,6 +237,22 @@ def test_a_rows_prediction_is_its_own_history_alone_bit_for_bit(backend):
         assert alone[0, 0].tobytes() == together[s, n].tobytes()
 
 
+@pytest.mark.parametrize("cls", [KNearestNeighbors, SocialKNN])
+def test_repeated_queries_are_searched_once_with_the_same_answer(cls, monkeypatch):
+    model = _fit(cls(DT), _scenes(60, 5))
+    q = _scenes(3, 5, seed=4)[:, :, :T]
+    once = model.predict(make_obs(q, np.ones((3, 5, T), bool)))
+    many = model.predict(make_obs(np.concatenate([q] * 4), np.ones((12, 5, T), bool)))  # every scene 4 times
+    searched = []
+    real = model.search
+    monkeypatch.setattr(model, "search", lambda x, **kw: searched.append(len(x)) or real(x, **kw))
+    again = model.predict(make_obs(np.concatenate([q] * 4), np.ones((12, 5, T), bool)))
+    assert searched == [15]  # 60 rows, 15 distinct
+    for k in range(4):
+        assert many.trajectories[3 * k : 3 * k + 3].tobytes() == once.trajectories.tobytes()
+    assert again.trajectories.tobytes() == many.trajectories.tobytes()
+
+
 def test_checkpoint_round_trip_and_mismatch():
     xy = _scenes(40, 5)
     model = _fit(SocialKNN(DT, standardize=True), xy)

@@ -223,7 +223,15 @@ class KNearestNeighbors(torch.nn.Module):
               nb_valid: np.ndarray | None = None, exact: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
         """[R, K, T_fut, 2] futures (in the histories' frame), nearest first, and [R, K] probabilities."""
         x, a = self.inputs(xy, valid, nb_xy, nb_valid)
-        idx, dist = self.search(x, exact=exact)
+        # Each distinct query searched once: a query's neighbours are its own (batch-invariant, tested),
+        # and a planner's batch repeats them (DESPOT: the agents the ego does not touch, in every scenario).
+        uniq, first, inverse = np.unique(np.ascontiguousarray(x, dtype=np.float32).view(np.uint32), axis=0,
+                                         return_index=True, return_inverse=True)
+        if uniq.shape[0] < x.shape[0]:
+            idx, dist = self.search(x[first], exact=exact)
+            idx, dist = idx[inverse.reshape(-1)], dist[inverse.reshape(-1)]
+        else:
+            idx, dist = self.search(x, exact=exact)
         futures = self._state()[3]
         traj = offsets_to_positions(futures[idx], a)
         if self.probabilities == "uniform":
