@@ -312,7 +312,7 @@ class IVFIndex:
         """[Q, nprobe] the cells nearest each rotated query, nearest first (float32 distances)."""
         C, c = self.centroids.shape
         dot = np.empty((zq.shape[0], C), np.float32)
-        _project32(np.ascontiguousarray(zq[:, :c], dtype=np.float32), self._zero32[:c], self._c32, dot)
+        _project32(np.ascontiguousarray(zq[:, :c], dtype=np.float32), self._zero32, self._c32, dot)
         d = self._csq[None, :] - 2.0 * dot
         if nprobe >= C:
             return np.ascontiguousarray(np.argsort(d, axis=1, kind="stable"))

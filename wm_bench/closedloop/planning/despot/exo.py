@@ -126,34 +126,27 @@ class ExoPredictor:
             src = first[new]
             b, r = src // rows, src % rows
             pick = lambda a: np.ascontiguousarray(a[b, r][None])  # noqa: E731  (one scene of the new rows)
-            M = len(new)
-            obs = Observation(xy=pick(xy), valid=pick(valid), heading=pick(heading), velocity=pick(vel),
-                              object_type=self.object_type[r][None].copy(), agent_mask=np.ones((1, M), bool),
-                              ego_row=np.zeros(1, np.int64), frame_dt=self.frame_dt, fut_len=self.fut_len,
-                              graph=self.graph, rng=self.rng, length=self.length[r][None].copy(),
-                              width=self.width[r][None].copy())
-            try:
-                traj = self.predictor.predict(obs).trajectories
-            except Exception as exc:  # a broken model fails its episode, not the run
-                raise PredictorFailure("predictor_error", f"{type(exc).__name__}: {exc}") from exc
-            if traj.shape[:2] != (1, M) or traj.shape[3] != self.fut_len or traj.shape[4:] != (2,):
+            traj = self._predict_scenes(pick(xy), pick(valid), pick(heading), pick(vel), self.fut_len, r).trajectories
+            if traj.shape[3] != self.fut_len:  # kept for later calls, which may want any of the points
                 raise PredictorFailure("predictor_error", f"prediction of shape {traj.shape}, expected "
-                                       f"[1, {M}, K, {self.fut_len}, 2]")
+                                       f"[1, {len(new)}, K, {self.fut_len}, 2]")
             for j, i in enumerate(new):
                 self.memo[keys[i]] = traj[0, j, 0]
         table = np.stack([self.memo[k][:steps] for k in keys])
         out[:, :rows] = table[inverse.reshape(-1)].reshape(B, rows, steps, 2)
         return out
 
-    def _protocol(self, xy: np.ndarray, valid: np.ndarray, heading: np.ndarray, vel: np.ndarray,
-                  u_mode: np.ndarray | None, steps: int) -> np.ndarray:
-        B, R = xy.shape[:2]
+    def _predict_scenes(self, xy: np.ndarray, valid: np.ndarray, heading: np.ndarray, vel: np.ndarray, steps: int,
+                        rows: np.ndarray | slice = slice(None)) -> Any:
+        """The predictor's `Prediction` for scenes [B, M, T] whose rows are the search's `rows` (their
+        types and sizes; all R rows by default, the ego last), at least `steps` points per mode."""
+        B, M = xy.shape[:2]
         obs = Observation(xy=xy, valid=valid, heading=heading, velocity=vel,
-                          object_type=np.broadcast_to(self.object_type, (B, R)).copy(),
-                          agent_mask=np.ones((B, R), bool), ego_row=np.full(B, R - 1, np.int64),
+                          object_type=np.broadcast_to(self.object_type[rows], (B, M)).copy(),
+                          agent_mask=np.ones((B, M), bool), ego_row=np.full(B, M - 1, np.int64),
                           frame_dt=self.frame_dt, fut_len=self.fut_len, graph=self.graph, rng=self.rng,
-                          length=np.broadcast_to(self.length, (B, R)).copy(),
-                          width=np.broadcast_to(self.width, (B, R)).copy())
+                          length=np.broadcast_to(self.length[rows], (B, M)).copy(),
+                          width=np.broadcast_to(self.width[rows], (B, M)).copy())
         # A model that can stop early (`predict_steps`, e.g. GAMMA, which simulates every step) is
         # asked only for the points the search uses.
         short = getattr(self.predictor, "predict_steps", None)
@@ -162,9 +155,15 @@ class ExoPredictor:
         except Exception as exc:  # a broken model fails its episode, not the run
             raise PredictorFailure("predictor_error", f"{type(exc).__name__}: {exc}") from exc
         traj = pred.trajectories
-        if traj.shape[:2] != (B, R) or traj.shape[3] < steps or traj.shape[4:] != (2,):
+        if traj.shape[:2] != (B, M) or traj.shape[3] < steps or traj.shape[4:] != (2,):
             raise PredictorFailure("predictor_error", f"prediction of shape {traj.shape}, expected "
-                                   f"[{B}, {R}, K, {self.fut_len}, 2]")
+                                   f"[{B}, {M}, K, {self.fut_len}, 2]")
+        return pred
+
+    def _protocol(self, xy: np.ndarray, valid: np.ndarray, heading: np.ndarray, vel: np.ndarray,
+                  u_mode: np.ndarray | None, steps: int) -> np.ndarray:
+        pred = self._predict_scenes(xy, valid, heading, vel, steps)
+        traj = pred.trajectories
         if not self.sample or u_mode is None or traj.shape[2] == 1:
             return traj[:, :, 0]
         cum = np.cumsum(pred.probabilities, axis=-1)  # [B, R, K]

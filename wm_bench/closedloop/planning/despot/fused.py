@@ -61,6 +61,52 @@ def _exhausted(clock: np.ndarray, used: np.ndarray) -> bool:
     return False
 
 
+# -- pieces of `Search._run_python` / `_trial` shared by `run_hold` and `run_kernel` --------------------
+@njit(cache=True)
+def _stop_before_trial(counts, max_trials, clock, used, gap, target_gap) -> int:
+    """`_run_python`'s checks before a trial: the STOP_* code, or -1 to run one."""
+    if max_trials >= 0 and counts[C_TRIALS] >= max_trials:
+        return STOP_MAX_TRIALS
+    if _exhausted(clock, used):
+        return STOP_BUDGET
+    if gap <= target_gap:
+        return STOP_GAP
+    return -1
+
+
+@njit(cache=True)
+def _live(b, member, term, live) -> int:
+    """`Tree.live(b)` into live[:S]; returns S."""
+    S = 0
+    for s in range(member.shape[1]):
+        if member[b, s] and not term[b, s]:
+            live[S] = s
+            S += 1
+    return S
+
+
+@njit(cache=True)
+def _stop_before_expansion(n, S, capacity, clock, used) -> int:
+    """`_trial`'s checks before expanding a leaf of S live scenarios: the STOP_* code, or -1."""
+    if _exhausted(clock, used):
+        return STOP_BUDGET
+    if n + NUM_ACTIONS * S > capacity:
+        return STOP_NODE_CAP
+    return -1
+
+
+@njit(cache=True)
+def _end_trial(b, progressed, stop, counts, parent, l0, lo, up, q_rho, q_lo, q_up, child_start, child_n) -> int:
+    """The end of `_trial`: back up from the last node, count the trial; returns the stop code."""
+    if b >= 0:
+        backup(b, parent, l0, lo, up, q_rho, q_lo, q_up, child_start, child_n)
+    if progressed:
+        counts[C_TRIALS] += 1
+    elif stop < 0:
+        return STOP_NO_EXPANSION
+    return stop
+
+
 @njit(cache=True)
 def _predict(nodes, scen, steps, parent, depth, ego, exo, exo_h, hist_xy, hist_valid, hist_h, hist_v, dt, rows, g):
     """[B, R, F, 2] GAMMA's futures of B (node, scenario) histories, as `Search._predict` with
@@ -136,31 +182,18 @@ def run_hold(tree, n_nodes, r, hist, u, w_of_depth, cfg, fcfg, rows, g, clock, u
 
     live = np.empty(K, np.int64)
     while stop < 0:
-        if max_trials >= 0 and counts[C_TRIALS] >= max_trials:
-            stop = STOP_MAX_TRIALS
-            break
-        if _exhausted(clock, used):
-            stop = STOP_BUDGET
-            break
-        if up[0] - lo[0] <= target_gap:
-            stop = STOP_GAP
+        stop = _stop_before_trial(counts, max_trials, clock, used, up[0] - lo[0], target_gap)
+        if stop >= 0:
             break
         # One trial (`Search._trial`).
         b, progressed = 0, False
         while depth[b] < search_depth:
-            S = 0
-            for s in range(K):
-                if member[b, s] and not term[b, s]:
-                    live[S] = s
-                    S += 1
+            S = _live(b, member, term, live)
             if S == 0:
                 break
             if child_start[b, 0] < 0:
-                if _exhausted(clock, used):
-                    stop = STOP_BUDGET
-                    break
-                if n + NUM_ACTIONS * S > capacity:
-                    stop = STOP_NODE_CAP
+                stop = _stop_before_expansion(n, S, capacity, clock, used)
+                if stop >= 0:
                     break
                 # The expansion (`Search._expand`): one GAMMA solve whose first point is the step and
                 # whose rest the children's rollouts follow.
@@ -193,12 +226,7 @@ def run_hold(tree, n_nodes, r, hist, u, w_of_depth, cfg, fcfg, rows, g, clock, u
             b = choose_child(b, xi, K, member, lo, up, q_up, child_start, child_n)
             if b < 0:
                 break
-        if b >= 0:
-            backup(b, parent, l0, lo, up, q_rho, q_lo, q_up, child_start, child_n)
-        if progressed:
-            counts[C_TRIALS] += 1
-        elif stop < 0:
-            stop = STOP_NO_EXPANSION
+        stop = _end_trial(b, progressed, stop, counts, parent, l0, lo, up, q_rho, q_lo, q_up, child_start, child_n)
     counts[C_NODES] = n
     counts[C_STOP] = stop
 
@@ -360,30 +388,17 @@ def run_kernel(tree, n_nodes, r, hist, u, w_of_depth, cfg, fcfg, kern, clock, us
         return
     live = np.empty(K, np.int64)
     while stop < 0:
-        if max_trials >= 0 and counts[C_TRIALS] >= max_trials:
-            stop = STOP_MAX_TRIALS
-            break
-        if _exhausted(clock, used):
-            stop = STOP_BUDGET
-            break
-        if up[0] - lo[0] <= target_gap:
-            stop = STOP_GAP
+        stop = _stop_before_trial(counts, max_trials, clock, used, up[0] - lo[0], target_gap)
+        if stop >= 0:
             break
         b, progressed = 0, False
         while depth[b] < search_depth:
-            S = 0
-            for s in range(K):
-                if member[b, s] and not term[b, s]:
-                    live[S] = s
-                    S += 1
+            S = _live(b, member, term, live)
             if S == 0:
                 break
             if child_start[b, 0] < 0:
-                if _exhausted(clock, used):
-                    stop = STOP_BUDGET
-                    break
-                if n + NUM_ACTIONS * S > capacity:
-                    stop = STOP_NODE_CAP
+                stop = _stop_before_expansion(n, S, capacity, clock, used)
+                if stop >= 0:
                     break
                 # The expansion (`Search._expand` with rollout_exo=predictor): one call for the step.
                 d = depth[b]
@@ -414,11 +429,6 @@ def run_kernel(tree, n_nodes, r, hist, u, w_of_depth, cfg, fcfg, kern, clock, us
             b = choose_child(b, xi, K, member, lo, up, q_up, child_start, child_n)
             if b < 0:
                 break
-        if b >= 0:
-            backup(b, parent, l0, lo, up, q_rho, q_lo, q_up, child_start, child_n)
-        if progressed:
-            counts[C_TRIALS] += 1
-        elif stop < 0:
-            stop = STOP_NO_EXPANSION
+        stop = _end_trial(b, progressed, stop, counts, parent, l0, lo, up, q_rho, q_lo, q_up, child_start, child_n)
     counts[C_NODES] = n
     counts[C_STOP] = stop
