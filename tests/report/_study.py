@@ -40,12 +40,14 @@ def _json(path: Path, obj) -> None:
 
 
 def write_run(root: Path, model: str, store: Path, episodes=EPISODES, planner: str = "rvo",
-              store_sha: str = STORE_SHA, failed: tuple[str, ...] = ()) -> Path:
+              store_sha: str = STORE_SHA, failed: tuple[str, ...] = (), budget: dict | None = None,
+              tick_rate: float = 30, profile: str = "paper") -> Path:
     (nm, speed, jerk), dyn, _ = RUNS[model]
-    folder = root / f"{planner}_{model}"
-    run_id = f"run-{planner}-{model}"
-    _json(folder / "run.json", {"planner": {"name": planner}, "model_name": model, "budget": {"kind": "none"},
-                                "tick_rate": 30, "profile": "paper", "split": "val", "store": str(store),
+    name = f"{planner}_{model}" + ("" if budget is None else f"_{budget['kind']}_{tick_rate:g}_{profile}")
+    folder = root / name
+    run_id = f"run-{name}"
+    _json(folder / "run.json", {"planner": {"name": planner}, "model_name": model, "budget": budget or {"kind": "none"},
+                                "tick_rate": tick_rate, "profile": profile, "split": "val", "store": str(store),
                                 "store_manifest_sha256": store_sha, "run_id": run_id})
     _json(folder / "summary.json", {"planner": planner, "model": model})
     for e in episodes:

@@ -108,6 +108,26 @@ def test_a_failed_episode_scores_the_worst_bound(tmp_path) -> None:
     assert data["scores"][lab]["p_drive"].tolist() == [pytest.approx(1.0, abs=1e-5), pytest.approx(0.0, abs=1e-5)]
 
 
+def test_a_time_budget_on_the_virtual_clock_keeps_its_profiles_apart(tmp_path) -> None:
+    """Under a time budget the profile sets how many calls a step buys: paper and measured are two
+    regimes, each regressed over its own predictors. A calls budget is one regime whatever the profile."""
+    store = tmp_path / "store"
+    paths = [write_eval(tmp_path, m, store) for m in ("cv", "ca", "lstm")]
+    for m in ("cv", "ca", "lstm"):
+        for prof in ("paper", "measured"):
+            paths.append(write_run(tmp_path / "runs", m, store, planner="despot", profile=prof, tick_rate=1,
+                                   budget={"kind": "time", "tick_rate": 1, "clock": "virtual"}))
+        paths.append(write_run(tmp_path / "runs", m, store, planner="despot", profile="paper",
+                               budget={"kind": "calls", "calls": 100, "clock": "virtual"}))
+    data = compute(load_inputs(paths))
+    assert sorted(data["groups"]) == [("despot", "1 Hz, measured"), ("despot", "1 Hz, paper"),
+                                      ("despot", "fixed prediction")]
+    assert all(len(labs) == 3 for labs in data["groups"].values())
+    assert "despot/cv [1 Hz, measured]" in data["labels"] and "despot/cv [fixed prediction]" in data["labels"]
+    assert set(data["table4"]["columns"]) == set(data["groups"])
+    assert [c[1] for c in data["table4"]["columns"]] == ["1 Hz, measured", "1 Hz, paper", "fixed prediction"]
+
+
 def test_inputs_that_are_not_one_study_fail_naming_the_run(tmp_path) -> None:
     store = tmp_path / "store"
     store.mkdir()

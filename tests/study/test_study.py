@@ -55,7 +55,9 @@ def test_a_killed_study_resumes_and_ends_with_its_report(cl_store, split, tmp_pa
     assert (out / "report" / "report.html").is_file() and "report" in res.stdout
     # A cell's cost is measured by the episodes it ran in one go: the one the kill cut short has one
     # where the restart still had episodes of it to run (the kill may land after its last one).
-    costs = {k.split("/")[-1] for k in json.loads((out / "costs.json").read_text())}
+    recorded = json.loads((out / "costs.json").read_text())
+    costs = {k.split("/")[-1] for k in recorded}
+    assert all(c["source"] == "task_s" and 0 < c["s_per_episode"] for c in recorded.values())
     assert "despot-cv-30hz-paper" in costs and costs <= {"rvo-cv", "despot-cv-30hz-paper"}
     dry = subprocess.run(_cmd(cl_store, split, out, "dry_run=true", "study.episodes=4"), cwd=REPO, env=env,
                          capture_output=True, text=True)

@@ -83,6 +83,7 @@ def run_task(task: EpisodeTask) -> dict[str, Any]:
     from wm_bench.metrics.driving import driving_metrics, p_drive_fixed
     from wm_bench.metrics.dynamic import dynamic_metrics
 
+    t_task = time.perf_counter()
     cfg = json.loads(task.cfg_json)
     store, params, simulator, planner, source, budget, timeout_cost = _worker(task.root, task.cfg_json)
     scenario = store.load(task.scenario_id)
@@ -117,6 +118,9 @@ def run_task(task: EpisodeTask) -> dict[str, Any]:
         rrd = record_episode(log, store.map(scenario.map_id), out / "recordings" / f"{log.episode_id}.rrd",
                              summary=log.meta["metrics"], step_metrics=step_metrics(log))
         log.meta["recording"] = str(rrd.relative_to(out))
+    # What the episode cost its worker, the process's setup included where it came first: a study's
+    # cost per episode (idle workers at a run's tail not counted), which wall_s (the loop) understates.
+    log.meta["task_s"] = time.perf_counter() - t_task
     log.write(out / "episodes")
     return {"episode_id": log.episode_id, **{k: log.meta[k] for k in RESULT_KEYS}, **log.meta["metrics"]}
 

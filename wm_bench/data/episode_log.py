@@ -20,7 +20,8 @@ as Parquet) and their columns:
 
 ``meta`` (JSON): episode_id, scenario_id, map_id, split, planner, model, seed, frame_dt, sim_dt, t0,
 n_steps, end_reason (one of `END_REASONS`), failed (bool), error (text or null), init
-("sim_state" | "tracks"), wall_s, ego_id, plus what the runner adds.
+("sim_state" | "tracks"), wall_s, ego_id, plus what the runner adds (task_s: the episode's whole
+cost to its worker, loading and scoring included).
 
 An episode is a folder ``<root>/<episode_id>/`` with frames/predictions/steps .parquet and
 meta.json; it is written into a temporary sibling and renamed, so a folder that exists is complete

@@ -79,18 +79,22 @@ def _panels(data: dict[str, Any], inputs, metrics: list[tuple[str, str]], band_k
 def _tick_rate(data: dict[str, Any]) -> Figure | None:
     import matplotlib.pyplot as plt
 
-    lines: dict[tuple[str, str], dict[float, float]] = {}
+    lines: dict[tuple[str, str, str], dict[float, Any]] = {}  # one line per profile: it sets the calls a rate buys
     for lab, r in data["runs"].items():
         if r.model is not None and r.budget_kind == "time":
-            lines.setdefault((r.planner, r.model), {})[float(r.tick_rate)] = data["per_run"][lab]["p_drive"]
+            line = lines.setdefault((r.planner, r.model, r.profile or ""), {})
+            line[float(r.tick_rate)] = data["per_run"][lab]["p_drive"]
     if not lines:
         return None
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
-    for k, ((planner, model), pts) in enumerate(sorted(lines.items())):
+    methods = sorted({k[:2] for k in lines})
+    styles = {p: ("-", "--", ":", "-.")[i % 4] for i, p in enumerate(sorted({k[2] for k in lines}))}
+    for (planner, model, profile), pts in sorted(lines.items()):
         rates = sorted(pts)
         ax.errorbar(rates, [pts[t].mean for t in rates],
                     yerr=[[pts[t].mean - pts[t].lo for t in rates], [pts[t].hi - pts[t].mean for t in rates]],
-                    marker="o", capsize=3, color=f"C{k % 10}", label=f"{planner}/{model}")
+                    marker="o", capsize=3, color=f"C{methods.index((planner, model)) % 10}", ls=styles[profile],
+                    label=f"{planner}/{model}" + (f" ({profile})" if profile else ""))
     ax.set_xscale("log")
     ax.set_xlabel("tick rate [Hz] (fixed planning: 0.3 s x 30 / rate per step)", fontsize=8)
     ax.set_ylabel("P_drive (mean, 95% bootstrap interval)", fontsize=8)

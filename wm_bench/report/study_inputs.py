@@ -28,6 +28,7 @@ class Run:
     model: str | None
     budget_kind: str          # none | calls | time (the effective budget: DESPOT has one always)
     tick_rate: float | None   # of a time budget
+    profile: str | None       # the latency profile a virtual-clock time budget charges (None: it enters no decision)
     setting: str              # `budget.setting_label`
     store: str
     store_sha: str
@@ -35,9 +36,10 @@ class Run:
 
     @property
     def regime(self) -> str:
-        """``30 Hz`` / ``3 Hz`` / ``1 Hz`` (fixed planning), ``fixed prediction``, or ``own`` (no budget)."""
+        """``30 Hz`` / ``3 Hz`` / ``1 Hz`` (fixed planning; ``1 Hz, paper`` on the virtual clock, whose
+        profile sets how many calls a step buys), ``fixed prediction``, or ``own`` (no budget)."""
         if self.budget_kind == "time":
-            return f"{self.tick_rate:g} Hz"
+            return f"{self.tick_rate:g} Hz" + (f", {self.profile}" if self.profile else "")
         return "fixed prediction" if self.budget_kind == "calls" else "own"
 
     @property
@@ -119,8 +121,11 @@ def load_run(folder: Path) -> Run:
     if not rows:
         raise DataError("no finished episode of this run", file=str(folder / "episodes"), field="episodes",
                         expected="episodes written by the run recorded in run.json")
+    # A calls budget stops on the count of calls, so its profile only fills the charged-time column;
+    # a time budget on the virtual clock buys as many calls as the profile allows: two runs apart.
+    profile = (rec.get("profile") or "paper") if b.kind == "time" and b.clock == "virtual" else None
     return Run(folder=folder, planner=planner, model=rec.get("model_name"), budget_kind=b.kind,
-               tick_rate=b.tick_rate if b.kind == "time" else None,
+               tick_rate=b.tick_rate if b.kind == "time" else None, profile=profile,
                setting=setting_label(planner, rec.get("budget"), rec.get("tick_rate"), rec.get("profile")),
                store=str(rec["store"]), store_sha=str(rec["store_manifest_sha256"]), rows=rows)
 

@@ -185,7 +185,9 @@ def table4(inputs: StudyInputs, by_label, per_run) -> dict[str, Any]:
     return {"columns": columns, "rows": dict(sorted(rows.items(), key=lambda kv: kv[1]["latency_ms"]))}
 
 
-def _regime_order(regime: str) -> float:
-    if regime.endswith(" Hz"):
-        return -float(regime[:-3])
-    return 1e9 if regime == "fixed prediction" else 1e10
+def _regime_order(regime: str) -> tuple[float, str]:
+    """Fast tick rates first, then fixed prediction, then no budget; one rate's profiles by name."""
+    rate, hz, profile = regime.partition(" Hz")
+    if hz:
+        return -float(rate), profile
+    return (1e9 if regime == "fixed prediction" else 1e10), ""

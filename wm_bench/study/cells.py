@@ -3,8 +3,13 @@ a user would type (train.py, evaluate.py, closedloop.py with overrides) and the 
 
 A cell is (planner, model, regime, profile). RVO has no compute budget, so it has one cell per
 model whatever the regimes; DESPOT has one per regime and profile (a regime may name the `models`
-it runs, where the others would cost too much). Every cell runs the split's
-first `episodes` scenarios, so every cell of a study is on the same scenarios (the report checks).
+it runs, where the others would cost too much, and the `profiles`). Fixed prediction runs under the
+study's first profile only, unless its regime names more: a calls budget stops on the count of
+calls, so the profile changes no decision of the search, only the charged-time column and what the
+virtual predictor timeout (10 s a call) sees, and a second cell would drive the same episodes again
+(checked for CV, KNN and LSTM: equal episodes but for the measured-seconds columns). Every cell
+runs the split's first `episodes` scenarios, so every cell of a study is on the same scenarios (the
+report checks).
 """
 
 from __future__ import annotations
@@ -36,6 +41,10 @@ class StudyConfig:
         for r in d["regimes"]:
             if r.get("experiment") not in ("fixed_planning", "fixed_prediction"):
                 raise ValueError(f"study.regimes: {dict(r)} (expected experiment fixed_planning | fixed_prediction)")
+        for r in d["regimes"]:
+            bad = [p for p in (r.get("profiles") or ()) if p not in ("paper", "measured")]
+            if bad or (r.get("profiles") is not None and not r["profiles"]):
+                raise ValueError(f"study.regimes: {dict(r)} profiles {bad or '[]'} (expected paper | measured)")
         if int(d["episodes"]) < 1:
             raise ValueError("study.episodes must be >= 1")
         return cls(name=str(d["name"]), store=str(d["store"]), split=str(d["split"]), episodes=int(d["episodes"]),
@@ -73,10 +82,18 @@ def cells(cfg: StudyConfig) -> list[Cell]:
             for regime in cfg.regimes:
                 if model not in regime.get("models", cfg.models):
                     continue
-                for profile in cfg.profiles:
+                for profile in regime_profiles(cfg, regime):
                     out.append(Cell(planner, model, regime["experiment"], float(regime.get("tick_rate", 30)), profile,
                                     None if regime.get("calls") is None else int(regime["calls"])))
     return out
+
+
+def regime_profiles(cfg: StudyConfig, regime: dict[str, Any]) -> tuple[str, ...]:
+    """The latency profiles a regime runs under: its own `profiles`, else every profile of the
+    study for fixed planning and the first for fixed prediction (see the module docstring)."""
+    if regime.get("profiles") is not None:
+        return tuple(regime["profiles"])
+    return cfg.profiles[:1] if regime["experiment"] == "fixed_prediction" else cfg.profiles
 
 
 def folders(cfg: StudyConfig) -> dict[str, Path]:

@@ -7,8 +7,8 @@ would cost seconds each. Resumable at every level: a trained model is not retrai
 <out>/train), an evaluated one not re-evaluated (<out>/evaluate/<model>/metrics.json), and a cell
 runs with resume=true, so a killed study started again redoes no finished episode. One parallel
 layer at a time: the cells run one after another, each cell's episodes on the study's executor
-(local processes or Ray). After each cell its measured wall seconds per episode go to costs.json,
-from which `plan` projects the time of any study on this machine and on a cluster.
+(local processes or Ray). After each cell what its episodes cost their workers (seconds per episode)
+goes to costs.json, from which `plan` projects the time of any study on this machine and on a cluster.
 """
 
 from __future__ import annotations
@@ -49,16 +49,31 @@ def cost_key(cfg: StudyConfig, cell: Cell) -> str:
     return f"{Path(cfg.store).name}/{cfg.split}/{cell.key}"
 
 
-def record_cost(path: Path, cfg: StudyConfig, cell: Cell, run_dir: Path, workers: int) -> dict[str, Any] | None:
-    """Wall seconds per episode of a finished cell (its summary's seconds over the episodes it ran
-    now, on `workers` workers), into costs.json."""
+def record_cost(path: Path, cfg: StudyConfig, cell: Cell, run_dir: Path, workers: int,
+                before: set[str] | None = None) -> dict[str, Any] | None:
+    """Worker-seconds per episode of a cell's episodes that ran now (those not in `before`), into
+    costs.json: each episode's own cost to its worker (meta task_s), averaged. The cell's wall time x
+    `workers` is kept beside it; it counts workers idle at the cell's tail (two episodes of 4 and
+    284 s on two workers: 284 s each, against a true 144), so it is the figure only where an
+    episode has no task_s (written before it was recorded)."""
     try:
         s = json.loads((run_dir / "summary.json").read_text())
     except (OSError, json.JSONDecodeError):
         return None
     if not s.get("ran_now"):
         return None
-    entry = {"s_per_episode": float(s["seconds"]) / int(s["ran_now"]) * max(workers, 1), "episodes": int(s["ran_now"]),
+    ran = int(s["ran_now"])
+    wall = float(s["seconds"]) / ran * max(workers, 1)
+    new = [p for p in list_episodes(run_dir / "episodes") if before is None or p.name not in before]
+    task = []
+    for p in new:
+        try:
+            task.append(float(json.loads((p / "meta.json").read_text())["task_s"]))
+        except (OSError, KeyError, TypeError, ValueError):
+            task = []
+            break
+    entry = {"s_per_episode": sum(task) / len(task) if task else wall, "episodes": ran,
+             "wall_x_workers_per_episode": wall, "source": "task_s" if task else "wall x workers",
              "workers": workers, "measured": time.strftime("%Y-%m-%d %H:%M")}
     costs = load_costs(path)
     costs[cost_key(cfg, cell)] = entry
@@ -174,7 +189,7 @@ def run_study(cfg: StudyConfig, data_root: str, exec_overrides: list[str], worke
                 t0 = time.perf_counter()
                 run_cell(cell_command(cfg, cell, data_root, ["exec.workers=0"], episodes=1), None)
                 log(f"probe {cell.key}: {time.perf_counter() - t0:.1f} s")
-                record_cost(costs_path, cfg, cell, folders(cfg)["runs"] / cell.key, 1)
+                record_cost(costs_path, cfg, cell, folders(cfg)["runs"] / cell.key, 1, set())
     for i, cell in enumerate(todo):
         if max_cells is not None and i >= max_cells:
             log(f"stopped after {max_cells} cells (max_cells)")
@@ -183,9 +198,10 @@ def run_study(cfg: StudyConfig, data_root: str, exec_overrides: list[str], worke
         if _episodes_done(run_dir) >= cfg.episodes and (run_dir / "summary.json").is_file():
             continue
         t0 = time.perf_counter()
+        before = {p.name for p in list_episodes(run_dir / "episodes")}
         run_cell(cell_command(cfg, cell, data_root, exec_overrides), executor)
         log(f"cell {i + 1}/{len(todo)} {cell.key}: {time.perf_counter() - t0:.1f} s")
-        record_cost(costs_path, cfg, cell, run_dir, workers)
+        record_cost(costs_path, cfg, cell, run_dir, workers, before)
     from wm_bench.report.study import write_report
 
     out = folders(cfg)["report"]

@@ -15,6 +15,7 @@ regimes:
   - {experiment: fixed_planning, tick_rate: 30}
   - {experiment: fixed_planning, tick_rate: 3}
   - {experiment: fixed_planning, tick_rate: 1}
-profiles: [paper, measured]
+profiles: [paper, measured]  # fixed planning runs under each; fixed prediction, whose calls budget the
+                             # profile does not move, under the first (wm_bench/study/cells.py)
 closedloop: ["rerun.enabled=false"]
 out: outputs/study/${study.name}
