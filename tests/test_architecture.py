@@ -17,8 +17,9 @@ PACKAGE_DIR = Path(__file__).parents[1] / "wm_bench"
 # Tiers, lowest first. A module may import its own group and any group of a lower tier, never a
 # peer group of its own tier nor anything above.
 LAYERS: list[list[str]] = [
-    # 0: errors, geometry, executors, the heap settings: import nothing of wm_bench.
-    ["wm_bench.errors", "wm_bench.geometry", "wm_bench.exec", "wm_bench.conf", "wm_bench.jitcache", "wm_bench.heap"],
+    # 0: errors, geometry, executors, the heap settings, distinct rows: import nothing of wm_bench.
+    ["wm_bench.errors", "wm_bench.geometry", "wm_bench.exec", "wm_bench.conf", "wm_bench.jitcache", "wm_bench.heap",
+     "wm_bench.distinct"],
     # 1: data storage and access.
     ["wm_bench.data"],
     # 2: predictors, metrics and the simulator: peers that know only data.

@@ -37,6 +37,7 @@ import numpy as np
 import torch
 
 from wm_bench.data.samples import SampleConfig
+from wm_bench.distinct import distinct_rows
 from wm_bench.errors import ValidationError
 from wm_bench.models.adapt import scene_neighbors
 from wm_bench.models.features import (ArgoInputs, SocialParams, argoverse_inputs, flatten_column_major,
@@ -225,11 +226,10 @@ class KNearestNeighbors(torch.nn.Module):
         x, a = self.inputs(xy, valid, nb_xy, nb_valid)
         # Each distinct query searched once: a query's neighbours are its own (batch-invariant, tested),
         # and a planner's batch repeats them (DESPOT: the agents the ego does not touch, in every scenario).
-        uniq, first, inverse = np.unique(np.ascontiguousarray(x, dtype=np.float32).view(np.uint32), axis=0,
-                                         return_index=True, return_inverse=True)
-        if uniq.shape[0] < x.shape[0]:
+        first, inverse = distinct_rows(np.ascontiguousarray(x, dtype=np.float32).view(np.uint32))
+        if first.shape[0] < x.shape[0]:
             idx, dist = self.search(x[first], exact=exact)
-            idx, dist = idx[inverse.reshape(-1)], dist[inverse.reshape(-1)]
+            idx, dist = idx[inverse], dist[inverse]
         else:
             idx, dist = self.search(x, exact=exact)
         futures = self._state()[3]

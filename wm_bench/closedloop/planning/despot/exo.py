@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from wm_bench.closedloop.planning.base import PredictorFailure, check_timeout
+from wm_bench.distinct import distinct_rows
 from wm_bench.models.protocol import Observation
 
 
@@ -119,8 +120,8 @@ class ExoPredictor:
             return out
         bits = np.concatenate([np.ascontiguousarray(xy[:, :rows]).view(np.uint64).reshape(B * rows, 2 * T),
                                valid[:, :rows].reshape(B * rows, T).astype(np.uint64)], axis=1)
-        uniq, first, inverse = np.unique(bits, axis=0, return_index=True, return_inverse=True)
-        keys = [u.tobytes() for u in uniq]
+        first, inverse = distinct_rows(bits)
+        keys = [u.tobytes() for u in bits[first]]
         new = [i for i, k in enumerate(keys) if k not in self.memo]
         if new:
             src = first[new]
@@ -133,7 +134,7 @@ class ExoPredictor:
             for j, i in enumerate(new):
                 self.memo[keys[i]] = traj[0, j, 0]
         table = np.stack([self.memo[k][:steps] for k in keys])
-        out[:, :rows] = table[inverse.reshape(-1)].reshape(B, rows, steps, 2)
+        out[:, :rows] = table[inverse].reshape(B, rows, steps, 2)
         return out
 
     def _predict_scenes(self, xy: np.ndarray, valid: np.ndarray, heading: np.ndarray, vel: np.ndarray, steps: int,
