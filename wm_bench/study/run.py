@@ -92,7 +92,8 @@ def plan(cfg: StudyConfig, costs: dict[str, Any], workers: int, cluster: list[in
         if sec is None and left:
             unmeasured.append(cell.key)
         total += (sec or 0.0) * left
-        rows.append({"cell": cell.key, "episodes": cfg.episodes, "done": done, "s_per_episode": sec})
+        rows.append({"cell": cell.key, "episodes": cfg.episodes, "done": done, "s_per_episode": sec,
+                     "measured_on": None if c is None else int(c.get("episodes", 0))})
     return {"cells": rows, "episodes": len(rows) * cfg.episodes, "cpu_s_left": total, "unmeasured": unmeasured,
             "hours_here": total / max(workers, 1) / 3600.0,
             "hours_cluster": {n: total / n / 3600.0 for n in cluster}}
@@ -105,12 +106,18 @@ def _episodes_done(run_dir: Path) -> int:
 
 def format_plan(cfg: StudyConfig, p: dict[str, Any], workers: int) -> str:
     lines = [f"study {cfg.name}: {len(p['cells'])} cells x {cfg.episodes} scenarios = {p['episodes']} episodes "
-             f"on {cfg.store} ({cfg.split})", "", "| cell | done | s / episode (1 worker) |", "|---|---:|---:|"]
+             f"on {cfg.store} ({cfg.split})", "", "| cell | done | s / episode (1 worker) | measured on |",
+             "|---|---:|---:|---:|"]
     for r in p["cells"]:
-        lines.append(f"| {r['cell']} | {r['done']} of {r['episodes']} | "
-                     f"{'unmeasured' if r['s_per_episode'] is None else format(r['s_per_episode'], '.1f')} |")
+        sec = "unmeasured" if r["s_per_episode"] is None else f"{r['s_per_episode']:.1f}"
+        on = "" if r["measured_on"] is None else f"{r['measured_on']} episodes"
+        lines.append(f"| {r['cell']} | {r['done']} of {r['episodes']} | {sec} | {on} |")
     lines += ["", f"projected, what is left: {p['cpu_s_left'] / 3600:.2f} CPU-hours; {p['hours_here']:.2f} h here on "
                   f"{workers} workers; " + ", ".join(f"{h:.2f} h on {n} workers" for n, h in p["hours_cluster"].items())]
+    few = min((r["measured_on"] for r in p["cells"] if r["measured_on"]), default=None)
+    if few is not None and few < 10:
+        lines.append(f"some costs come from {few} episode(s), the split's first scenarios: a cell's cost per episode "
+                     "varies with its scenarios several-fold (docs/study.md), so measure 10 or more before trusting this")
     if p["unmeasured"]:
         lines.append(f"not in the projection, no measured cost yet ({len(p['unmeasured'])} of {len(p['cells'])} "
                      f"cells; probe=true runs one episode of each first): {', '.join(p['unmeasured'][:6])}"
