@@ -102,8 +102,9 @@ def _tick_rate(data: dict[str, Any]) -> Figure | None:
     ax.set_title("Fig. 5: the compute trade-off: driving performance against the planner's tick rate", fontsize=9)
     fig.tight_layout()
     return Figure("fig5_tick_rate", "Fig. 5: driving performance against the tick rate",
-                  "P_drive per predictor at each fixed-planning tick rate; a slow predictor buys fewer calls per "
-                  "step at 30 Hz and may overtake a fast one at 1 Hz.", _png(fig))
+                  "P_drive per predictor at each fixed-planning tick rate (one line per latency profile of the "
+                  "virtual clock, told apart by line style); a slow predictor buys fewer calls per step at 30 Hz and "
+                  "may overtake a fast one at 1 Hz.", _png(fig))
 
 
 def figures(data: dict[str, Any], inputs, band_kind: str = "mean") -> list[Figure]:

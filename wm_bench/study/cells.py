@@ -41,7 +41,6 @@ class StudyConfig:
         for r in d["regimes"]:
             if r.get("experiment") not in ("fixed_planning", "fixed_prediction"):
                 raise ValueError(f"study.regimes: {dict(r)} (expected experiment fixed_planning | fixed_prediction)")
-        for r in d["regimes"]:
             bad = [p for p in (r.get("profiles") or ()) if p not in ("paper", "measured")]
             if bad or (r.get("profiles") is not None and not r["profiles"]):
                 raise ValueError(f"study.regimes: {dict(r)} profiles {bad or '[]'} (expected paper | measured)")
