@@ -23,7 +23,7 @@ def test_the_same_rows_as_np_unique(dtype, width) -> None:
 
 
 def test_a_hash_collision_falls_back_to_np_unique(monkeypatch) -> None:
-    monkeypatch.setattr(distinct, "_MULTIPLIERS", np.zeros(256, np.uint64))  # every row hashes to 0
+    monkeypatch.setattr(distinct, "_multipliers", lambda width: np.zeros(width, np.uint64))  # every row hashes to 0
     a = np.array([[1, 2], [3, 4], [1, 2]], np.uint32)
     first, inverse = distinct_rows(a)
     assert first.size == 2 and np.array_equal(a[first[inverse]], a)

@@ -9,18 +9,18 @@ answer is exact whatever the hash; a collision (never seen) falls back to ``np.u
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
-_MULTIPLIERS = np.random.default_rng(20261224).integers(1, 2**63, size=256, dtype=np.uint64) * np.uint64(2) + \
-    np.uint64(1)  # odd, so invertible mod 2^64: rows that differ in one word never hash equal
 
-
+@lru_cache(maxsize=16)
 def _multipliers(width: int) -> np.ndarray:
-    global _MULTIPLIERS
-    if width > _MULTIPLIERS.size:
-        more = np.random.default_rng(width).integers(1, 2**63, size=width, dtype=np.uint64) * np.uint64(2) + np.uint64(1)
-        _MULTIPLIERS = np.concatenate([_MULTIPLIERS, more[_MULTIPLIERS.size:]])
-    return _MULTIPLIERS[:width]
+    """`width` fixed odd 64-bit multipliers: odd, so invertible mod 2^64, and rows that differ in
+    one word never hash equal."""
+    m = np.random.default_rng(20261224).integers(1, 2**63, size=width, dtype=np.uint64) * np.uint64(2) + np.uint64(1)
+    m.flags.writeable = False
+    return m
 
 
 def distinct_rows(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

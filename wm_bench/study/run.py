@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
+from wm_bench.closedloop.summary import episodes_of_run, recorded_run_id
 from wm_bench.data.episode_log import list_episodes
 from wm_bench.data.parquet_io import write_bytes_atomic
 from wm_bench.models.checkpoint import run_checkpoints
@@ -50,7 +51,7 @@ def cost_key(cfg: StudyConfig, cell: Cell) -> str:
 
 
 def record_cost(path: Path, cfg: StudyConfig, cell: Cell, run_dir: Path, workers: int,
-                before: set[str] | None = None) -> dict[str, Any] | None:
+                before: set[str]) -> dict[str, Any] | None:
     """Worker-seconds per episode of a cell's episodes that ran now (those not in `before`), into
     costs.json: each episode's own cost to its worker (meta task_s), averaged. The cell's wall time x
     `workers` is kept beside it; it counts workers idle at the cell's tail (two episodes of 4 and
@@ -64,14 +65,8 @@ def record_cost(path: Path, cfg: StudyConfig, cell: Cell, run_dir: Path, workers
         return None
     ran = int(s["ran_now"])
     wall = float(s["seconds"]) / ran * max(workers, 1)
-    new = [p for p in list_episodes(run_dir / "episodes") if before is None or p.name not in before]
-    task = []
-    for p in new:
-        try:
-            task.append(float(json.loads((p / "meta.json").read_text())["task_s"]))
-        except (OSError, KeyError, TypeError, ValueError):
-            task = []
-            break
+    new = [m for k, m in episodes_of_run(run_dir, recorded_run_id(run_dir)).items() if k not in before]
+    task = [float(m["task_s"]) for m in new] if all("task_s" in m for m in new) else []
     entry = {"s_per_episode": sum(task) / len(task) if task else wall, "episodes": ran,
              "wall_x_workers_per_episode": wall, "source": "task_s" if task else "wall x workers",
              "workers": workers, "measured": time.strftime("%Y-%m-%d %H:%M")}
