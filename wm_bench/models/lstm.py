@@ -10,6 +10,12 @@ MSE on the deltas. K modes are K independent noise draws with uniform probabilit
 (the release's closed loop used the first draw). 5,026 parameters with F = 2; 5,050 with F = 5,
 the release's "S-LSTM" (`wm_bench.models.slstm.SocialFeaturesLSTM`).
 
+Prediction runs the network through `wm_bench.models.lstm_kernel` (one numba call, a third of
+torch's time at these sizes, and a row's output does not depend on the rows or modes beside it);
+training runs torch's forward (`rollout`) for its gradients. The two agree to a few float32 ulps
+(the kernel's activations are rational approximations), and every prediction (static evaluation,
+RVO, DESPOT) goes through the kernel, so the static table and the closed loop see one network.
+
 Training and prediction see the same features: `predict` builds the very `AgentBatch` the
 training loader builds (`wm_bench.models.adapt.observation_to_batch`); the normalisation does not
 depend on the agent frame the batch is in, and outputs go back through `world_from_agent` (float64).
@@ -35,6 +41,8 @@ from wm_bench.data.batch import AgentBatch
 from wm_bench.data.samples import SampleConfig, world_from_agent
 from wm_bench.models.adapt import batch_to_prediction, observation_to_batch, row_positions
 from wm_bench.models.features import ArgoInputs, argoverse_inputs, deltas_to_positions, future_deltas
+from wm_bench.models.lstm_kernel import KernelWeights, kernel_weights, source_tensors
+from wm_bench.models.lstm_kernel import rollout as kernel_rollout
 from wm_bench.models.protocol import Observation, Prediction, check_compatible
 
 
@@ -136,6 +144,23 @@ class LSTMPredictor(nn.Module):
             e = torch.relu(nn.functional.linear(h, w, b))
         return self.head(torch.stack(hs, dim=1)).reshape(R, K, -1, 2)
 
+    def kernel_weights(self) -> KernelWeights:
+        """The weights `lstm_kernel` reads, rebuilt when a parameter has changed (an optimiser step or
+        `load_state_dict` bumps the tensor's version; a copy of the module has new storage)."""
+        key = tuple((t.data_ptr(), t._version) for t in source_tensors(self))
+        cached = self.__dict__.get("_kernel_cache")
+        if cached is None or cached[0] != key:
+            cached = (key, kernel_weights(self))
+            self.__dict__["_kernel_cache"] = cached
+        return cached[1]
+
+    def decode(self, features: np.ndarray, noise: np.ndarray, steps: int, modes: int | None = None) -> np.ndarray:
+        """Predicted deltas [R, M, steps, 2] float64 of encoder inputs [R, T, F] (float64, rounded to
+        float32 as `rollout`'s callers round them) and noise [R, K, noise_dim], the first M = `modes`
+        draws (default all): the inference network (`lstm_kernel`)."""
+        out = kernel_rollout(self.kernel_weights(), features.astype(np.float32), noise, steps, modes)
+        return out.astype(np.float64)
+
     def trajectories(self, batch: AgentBatch, noise: Tensor, steps: int | None = None) -> Tensor:
         """[B, K, steps (T_fut), 2] agent-frame positions for noise [B, K, noise_dim]."""
         inp = self.inputs(batch)
@@ -200,7 +225,8 @@ class LSTMPredictor(nn.Module):
         batch, index = observation_to_batch(obs, self.sample_config, obs_len=self.obs_len, fut_len=self.fut_len)
         S, N = obs.agent_mask.shape
         noise = scene_normals(obs.rng, S, (N, self.num_modes, self.noise_dim))[index[:, 0], index[:, 1]]
-        traj = self.trajectories(batch, torch.from_numpy(noise), steps)
+        inp = self.inputs(batch)
+        traj = torch.from_numpy(deltas_to_positions(self.decode(inp.features, noise, steps), inp))
         return batch_to_prediction(traj, np.full(traj.shape[:2], 1.0 / self.num_modes), batch, index, obs)
 
     @torch.inference_mode()
@@ -209,9 +235,9 @@ class LSTMPredictor(nn.Module):
         """[S, N, steps, 2] float64: the top mode of `predict_steps` on scenes whose every row is an
         agent (xy [S, N, T, 2], valid [S, N, T], heading [S, N, T]; `rng` as ``obs.rng``), bit for bit,
         as DESPOT's search asks for it (``exo_mode=top``): the modes have uniform probabilities, so the
-        top one is the first draw. No `AgentBatch` is built (`adapt.row_positions`), nothing is sorted.
-        Every mode is still decoded: a GEMM over fewer rows may round its last rows differently. It
-        draws from `rng` what `predict_steps` draws."""
+        top one is the first draw. No `AgentBatch` is built (`adapt.row_positions`), nothing is sorted,
+        and only the first draw is decoded (a kernel row does not depend on the rows or modes beside
+        it). It draws from `rng` what `predict_steps` draws."""
         if abs(float(frame_dt) - self.frame_dt) > 1e-9:
             raise ValueError(f"model {self.name!r} was trained at frame_dt {self.frame_dt} s, the search runs at "
                              f"{frame_dt} s")
@@ -221,8 +247,7 @@ class LSTMPredictor(nn.Module):
         S, N = valid.shape[:2]
         noise = scene_normals(rng, S, (N, self.num_modes, self.noise_dim))[rp.index[:, 0], rp.index[:, 1]]
         inp = self.position_inputs(rp.history, rp.history_mask, rp.neighbors, rp.neighbors_mask)
-        deltas = self.rollout(torch.from_numpy(inp.features).float(), torch.from_numpy(noise), steps)
-        traj = deltas_to_positions(deltas.double().numpy(), inp)  # [B, K, steps, 2] agent frame
+        traj = deltas_to_positions(self.decode(inp.features, noise, steps, 1), inp)  # [B, 1, steps, 2] agent frame
         W = world_from_agent(rp.poses)
         world = np.einsum("bij,bktj->bkti", W[:, :2, :2], traj) + W[:, None, None, :2, 2]  # as `world_prediction`
         out = np.zeros((S, N, steps, 2))
