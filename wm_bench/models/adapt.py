@@ -20,6 +20,9 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
+import wm_bench.jitcache  # noqa: F401  (before any @njit: caches keyed on all numba sources)
+from numba import njit
+
 from wm_bench.data.batch import AgentBatch
 from wm_bench.data.lane_vectors import LanePieces, build_lane_pieces, lane_features_into
 from wm_bench.data.maps.lane_graph import LaneGraph
@@ -140,17 +143,39 @@ class RowPositions(NamedTuple):
     neighbors_mask: np.ndarray
 
 
-def _agent_frame_xy(pos: np.ndarray, mask: np.ndarray, poses: np.ndarray) -> np.ndarray:
-    """`state_features`' first two columns, float32, the same float64 expressions: pos [B, ..., T, 2]
-    in the frames of poses [B, 3]; zeros where mask is False."""
-    extra = (slice(None),) + (None,) * (pos.ndim - 2)
-    ox, oy, h0 = poses[:, 0][extra], poses[:, 1][extra], poses[:, 2][extra]
-    c, s = np.cos(h0), np.sin(h0)
-    x, y = pos[..., 0] - ox, pos[..., 1] - oy
-    f = np.empty(mask.shape + (2,), np.float32)
-    f[..., 0], f[..., 1] = c * x + s * y, c * y - s * x
-    f[~mask] = 0.0
-    return f
+@njit(cache=True)
+def _frame_rows_kernel(pos, mask, rows, ox, oy, c, s, out, out_mask):  # pragma: no cover - compiled
+    B, M = rows.shape
+    T = pos.shape[1]
+    for b in range(B):
+        for m in range(M):
+            g = rows[b, m]
+            for t in range(T):
+                ok = g >= 0 and mask[g, t]
+                out_mask[b, m, t] = ok
+                if ok:
+                    x, y = pos[g, t, 0] - ox[b], pos[g, t, 1] - oy[b]
+                    out[b, m, t, 0] = c[b] * x + s[b] * y  # the float64 expressions, rounded on the store
+                    out[b, m, t, 1] = c[b] * y - s[b] * x
+                else:
+                    out[b, m, t, 0] = 0.0
+                    out[b, m, t, 1] = 0.0
+
+
+def _frame_rows(pos: np.ndarray, mask: np.ndarray, rows: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`state_features`' first two columns in float32 (the same float64 expressions, zeros where the
+    mask is False) of the rows pos[rows] in the frames of poses [B, 3], and mask[rows] & (rows >= 0),
+    without the gathered copies: pos [G, T, 2] float64, mask [G, T], rows [B, M] indices into G (-1: none).
+    Returns [B, M, T, 2] float32 and [B, M, T] bool. (A search's neighbour block is [B, 32, T, 2]:
+    numpy's temporaries of it were most of an S-LSTM call.)"""
+    h0 = poses[:, 2][:, None, None]  # cos / sin as `state_features` takes them
+    c, s = np.cos(h0).ravel(), np.sin(h0).ravel()
+    B, M = rows.shape
+    out, out_mask = np.empty((B, M, pos.shape[1], 2), np.float32), np.empty((B, M, pos.shape[1]), bool)
+    _frame_rows_kernel(np.ascontiguousarray(pos, dtype=np.float64), np.ascontiguousarray(mask, dtype=np.bool_),
+                       np.ascontiguousarray(rows, dtype=np.int64), np.ascontiguousarray(poses[:, 0]),
+                       np.ascontiguousarray(poses[:, 1]), c, s, out, out_mask)
+    return out, out_mask
 
 
 def row_positions(xy: np.ndarray, valid: np.ndarray, heading: np.ndarray, obs_len: int | None,
@@ -167,16 +192,14 @@ def row_positions(xy: np.ndarray, valid: np.ndarray, heading: np.ndarray, obs_le
     pos, mask = xy.reshape(S * N, T, 2), valid.reshape(S * N, T)
     g = scene * N + row
     poses = agent_poses(pos[g], heading.reshape(S * N, T)[g], mask[g])
-    history = _agent_frame_xy(pos[g], mask[g], poses)
+    history, history_mask = _frame_rows(pos, mask, g[:, None], poses)
     if max_neighbors == 0:
-        return RowPositions(index, poses, history, np.ascontiguousarray(mask[g]), np.zeros((g.size, 0, T, 2), np.float32),
+        return RowPositions(index, poses, history[:, 0], history_mask[:, 0], np.zeros((g.size, 0, T, 2), np.float32),
                             np.zeros((g.size, 0, T), bool))
     nb, _ = scene_neighbors(np.nan_to_num(pos[:, -1]).reshape(S, N, 2), mask[:, -1].reshape(S, N), scene, row,
                             neighbor_radius, max_neighbors)
-    gn = scene[:, None] * N + np.maximum(nb, 0)
-    nb_mask = mask[gn] & (nb >= 0)[..., None]
-    return RowPositions(index, poses, history, np.ascontiguousarray(mask[g]), _agent_frame_xy(pos[gn], nb_mask, poses),
-                        np.ascontiguousarray(nb_mask))
+    neighbors, nb_mask = _frame_rows(pos, mask, np.where(nb >= 0, scene[:, None] * N + nb, -1), poses)
+    return RowPositions(index, poses, history[:, 0], history_mask[:, 0], neighbors, nb_mask)
 
 
 def batch_to_prediction(traj: torch.Tensor | np.ndarray, prob: torch.Tensor | np.ndarray, batch: AgentBatch,

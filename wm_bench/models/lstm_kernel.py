@@ -62,41 +62,48 @@ def sigmoid32(x):  # pragma: no cover - compiled
 
 @njit(cache=True, error_model="numpy")
 def affine(out, w, b, u, add, relu):  # pragma: no cover - compiled
-    """out [J, n] = w [J, I] @ u[:I] (u [>= I, n]) + (out if add else b [J]), then max(., 0) if relu;
-    each output summed in index order, four outputs per pass over u, the n axis innermost (vectorised)."""
+    """out [J, n] = w [J, I] @ u[:I] (u [>= I, n]) + (out if add else b [J]), then max(., 0) if relu.
+
+    Each output is summed in index order, ((o + w0 u0) + w1 u1) + ..., whatever the blocking: four
+    outputs by four inputs per pass over the n axis (innermost, vectorised), so that each pass loads
+    and stores an output once for four products instead of once for each."""
     J, n = out.shape
     I = w.shape[1]
-    j = 0
-    while j < J:
-        step = 4 if j + 4 <= J else 1
+    for j0 in range(0, J, 4):
+        j1 = min(j0 + 4, J)
         if not add:
-            for jj in range(j, j + step):
-                o, bj = out[jj], b[jj]
+            for j in range(j0, j1):
+                o, bj = out[j], b[j]
                 for r in range(n):
                     o[r] = bj
-        if step == 4:
-            o0, o1, o2, o3 = out[j], out[j + 1], out[j + 2], out[j + 3]
-            for i in range(I):
-                w0, w1, w2, w3, ui = w[j, i], w[j + 1, i], w[j + 2, i], w[j + 3, i], u[i]
+        i = 0
+        if j1 - j0 == 4:
+            o0, o1, o2, o3 = out[j0], out[j0 + 1], out[j0 + 2], out[j0 + 3]
+            while i + 4 <= I:
+                u0, u1, u2, u3 = u[i], u[i + 1], u[i + 2], u[i + 3]
+                a0, a1, a2, a3 = w[j0, i], w[j0, i + 1], w[j0, i + 2], w[j0, i + 3]
+                b0, b1, b2, b3 = w[j0 + 1, i], w[j0 + 1, i + 1], w[j0 + 1, i + 2], w[j0 + 1, i + 3]
+                c0, c1, c2, c3 = w[j0 + 2, i], w[j0 + 2, i + 1], w[j0 + 2, i + 2], w[j0 + 2, i + 3]
+                d0, d1, d2, d3 = w[j0 + 3, i], w[j0 + 3, i + 1], w[j0 + 3, i + 2], w[j0 + 3, i + 3]
                 for r in range(n):
-                    v = ui[r]
-                    o0[r] += w0 * v
-                    o1[r] += w1 * v
-                    o2[r] += w2 * v
-                    o3[r] += w3 * v
-        else:
-            o0 = out[j]
-            for i in range(I):
-                w0, ui = w[j, i], u[i]
+                    v0, v1, v2, v3 = u0[r], u1[r], u2[r], u3[r]
+                    o0[r] = (((o0[r] + a0 * v0) + a1 * v1) + a2 * v2) + a3 * v3
+                    o1[r] = (((o1[r] + b0 * v0) + b1 * v1) + b2 * v2) + b3 * v3
+                    o2[r] = (((o2[r] + c0 * v0) + c1 * v1) + c2 * v2) + c3 * v3
+                    o3[r] = (((o3[r] + d0 * v0) + d1 * v1) + d2 * v2) + d3 * v3
+                i += 4
+        for k in range(i, I):  # inputs left over (or every input of the last outputs, one by one)
+            uk = u[k]
+            for j in range(j0, j1):
+                o, wk = out[j], w[j, k]
                 for r in range(n):
-                    o0[r] += w0 * ui[r]
+                    o[r] += wk * uk[r]
         if relu:
-            for jj in range(j, j + step):
-                o = out[jj]
+            for j in range(j0, j1):
+                o = out[j]
                 for r in range(n):
                     v = o[r]
                     o[r] = v if v > _F32(0) else _F32(0)
-        j += step
 
 
 @njit(cache=True, error_model="numpy")
@@ -188,10 +195,14 @@ class KernelWeights(NamedTuple):
 
 def source_tensors(model) -> tuple:
     """The parameters of an `LSTMPredictor` that `kernel_weights` reads, in a fixed order."""
-    enc, dec = model.encoder, model.decoder
-    return (model.enc_embed.weight, model.enc_embed.bias, enc.weight_ih_l0, enc.weight_hh_l0, enc.bias_ih_l0,
-            enc.bias_hh_l0, model.dec_embed.weight, model.dec_embed.bias, dec.weight_ih, dec.weight_hh, dec.bias_ih,
-            dec.bias_hh, model.head.weight, model.head.bias)
+    # Straight from the modules' parameter dicts: nn.Module's attribute fallback costs a DESPOT search
+    # more than the lookup is worth, and this runs on every call.
+    m = model._modules
+    enc, dec = m["encoder"]._parameters, m["decoder"]._parameters
+    emb, demb, head = m["enc_embed"]._parameters, m["dec_embed"]._parameters, m["head"]._parameters
+    return (emb["weight"], emb["bias"], enc["weight_ih_l0"], enc["weight_hh_l0"], enc["bias_ih_l0"], enc["bias_hh_l0"],
+            demb["weight"], demb["bias"], dec["weight_ih"], dec["weight_hh"], dec["bias_ih"], dec["bias_hh"],
+            head["weight"], head["bias"])
 
 
 def kernel_weights(model) -> KernelWeights:
