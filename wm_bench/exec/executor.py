@@ -12,8 +12,11 @@ environment before it imports numpy), so N workers on N cores never oversubscrib
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing as mp
 import os
+import signal
+import sys
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Any, Callable, Iterable, Iterator
 
@@ -23,10 +26,27 @@ THREAD_ENV = {name: "1" for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPEN
 RAY_LOOPBACK_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 
 
-def _limit_threads() -> None:
+def _init_worker(parent: int) -> None:
     """Worker initializer: pin thread pools to one thread (repeats the spawn-time environment, for
-    anything that reads it later)."""
+    anything that reads it later), and end with the parent process."""
     os.environ.update(THREAD_ENV)
+    _exit_with_parent(parent)
+
+
+def _exit_with_parent(parent: int) -> None:
+    """Ask Linux for SIGTERM when the process that spawned this one dies. A study or a generation
+    run killed by `kill` or a scheduler (not Ctrl-C, which signals the whole process group) would
+    otherwise leave its workers running their queued episodes, beside the run started again to
+    resume it. Elsewhere a no-op."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:  # the parent died before the request was in place
+        os._exit(1)
 
 
 class Executor:
@@ -77,7 +97,7 @@ class LocalExecutor(Executor):
         self._saved = {k: os.environ.get(k) for k in THREAD_ENV}
         os.environ.update(THREAD_ENV)
         self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context(start_method),
-                                         initializer=_limit_threads)
+                                         initializer=_init_worker, initargs=(os.getpid(),))
 
     def map_unordered(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[tuple[int, Any]]:
         # At most 2 tasks in flight per worker: bounded memory for long item lists, no idle worker.
