@@ -290,3 +290,29 @@ def test_fit_batch_forward_batch_and_predict_agree():
     world = np.einsum("bij,bktj->bkti", W[:, :2, :2], traj.double().numpy()) + W[:, None, None, :2, 2]
     ref = pred.trajectories[batch.scenario_index.numpy(), batch.agent_row.numpy()]
     np.testing.assert_allclose(world[complete, 0], ref[complete, 0], atol=1e-3)
+
+
+@pytest.mark.parametrize("probs", ["uniform", "distance"])
+def test_sknn_top_rows_are_the_top_mode_of_predict_bit_for_bit(probs):
+    """DESPOT's search (exo_mode=top) asks S-KNN for its top mode's first points on the gathered
+    histories: every row an agent, some partly or never observed, histories shorter and longer than
+    the model's 20 frames."""
+    model = _fit(SocialKNN(DT, probabilities=probs), _scenes(60, 5))
+    base = _scenes(4, 6, seed=7)
+    rng = np.random.default_rng(3)
+    for frames in (slice(0, T), slice(6, T), slice(0, 26)):
+        q = base[:, :, frames]
+        valid = rng.random(q.shape[:3]) > 0.15
+        valid[:, :, -1] = True
+        valid[2, 1, : q.shape[2] // 2] = False
+        valid[3, 5] = False  # never observed: zeros
+        obs = make_obs(q, valid, agent_mask=np.ones((4, 6), bool))
+        full = model.predict(obs).trajectories[:, :, 0]
+        for steps in (1, 5, F):
+            top = model.predict_top_rows(obs.xy, obs.valid, obs.heading, steps, np.random.default_rng(0), DT)
+            assert top.shape == (4, 6, steps, 2) and top.dtype == np.float64
+            assert top.tobytes() == np.ascontiguousarray(full[:, :, :steps]).tobytes()
+        assert not top[3, 5].any() and top[0, 0].any()
+    with pytest.raises(ValueError, match="frame_dt"):
+        model.predict_top_rows(obs.xy, obs.valid, obs.heading, 1, np.random.default_rng(0), 0.1)
+    assert not hasattr(KNearestNeighbors(DT), "predict_top_rows")  # KNN keeps its distinct rows

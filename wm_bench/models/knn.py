@@ -220,32 +220,41 @@ class KNearestNeighbors(torch.nn.Module):
             return exact_knn(base, queries, k, base_sq)
         return index.query(queries, k)
 
-    def modes(self, xy: np.ndarray, valid: np.ndarray, nb_xy: np.ndarray | None = None,
-              nb_valid: np.ndarray | None = None, exact: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """[R, K, T_fut, 2] futures (in the histories' frame), nearest first, and [R, K] probabilities."""
+    def neighbours(self, xy: np.ndarray, valid: np.ndarray, nb_xy: np.ndarray | None = None,
+                   nb_valid: np.ndarray | None = None, exact: bool | None = None) -> tuple[np.ndarray, np.ndarray, ArgoInputs]:
+        """The stored samples nearest each history: idx, distances [R, K] (nearest first) and the
+        histories' normalisation."""
         x, a = self.inputs(xy, valid, nb_xy, nb_valid)
         # Each distinct query searched once: a query's neighbours are its own (batch-invariant, tested),
         # and a planner's batch repeats them (DESPOT: the agents the ego does not touch, in every scenario).
         first, inverse = distinct_rows(np.ascontiguousarray(x, dtype=np.float32).view(np.uint32))
         if first.shape[0] < x.shape[0]:
             idx, dist = self.search(x[first], exact=exact)
-            idx, dist = idx[inverse], dist[inverse]
-        else:
-            idx, dist = self.search(x, exact=exact)
-        futures = self._state()[3]
-        traj = offsets_to_positions(futures[idx], a)
+            return idx[inverse], dist[inverse], a
+        idx, dist = self.search(x, exact=exact)
+        return idx, dist, a
+
+    def probabilities_of(self, dist: np.ndarray) -> np.ndarray:
+        """[R, K] mode probabilities of the neighbours' distances [R, K]."""
         if self.probabilities == "uniform":
-            return traj, np.full(idx.shape, 1.0 / idx.shape[1])
+            return np.full(dist.shape, 1.0 / dist.shape[1])
         zero = dist <= 0
         w = np.where(zero.any(1, keepdims=True), zero.astype(np.float64), 1.0 / np.where(zero, 1.0, dist))
-        return traj, w / w.sum(1, keepdims=True)
+        return w / w.sum(1, keepdims=True)
+
+    def modes(self, xy: np.ndarray, valid: np.ndarray, nb_xy: np.ndarray | None = None,
+              nb_valid: np.ndarray | None = None, exact: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """[R, K, T_fut, 2] futures (in the histories' frame), nearest first, and [R, K] probabilities."""
+        idx, dist, a = self.neighbours(xy, valid, nb_xy, nb_valid, exact)
+        return offsets_to_positions(self._state()[3][idx], a), self.probabilities_of(dist)
 
     # ---- the two entry points -------------------------------------------------------------------
-    def predict(self, obs: Observation) -> Prediction:
-        check_compatible(self, obs)
-        S, N, _ = obs.shape
-        T, K, F = self.obs_len, self.num_modes, self.fut_len
-        xy, valid = crop_history(obs.xy, obs.valid & obs.agent_mask[..., None], T)
+    def _rows(self, xy: np.ndarray, valid: np.ndarray) -> tuple:
+        """`predict`'s rows of scenes xy [S, N, T, 2], valid [S, N, T] (agent rows only): g [B] flat row
+        indices of the rows with a valid frame, and `modes`' arguments for them."""
+        S, N = valid.shape[:2]
+        T = self.obs_len
+        xy, valid = crop_history(xy, valid, T)
         index = np.argwhere(valid.any(-1))
         g = index[:, 0] * N + index[:, 1]
         flat_xy, flat_valid = xy.reshape(S * N, T, 2), valid.reshape(S * N, T)
@@ -260,10 +269,17 @@ class KNearestNeighbors(torch.nn.Module):
                                     index[:, 1], cfg.neighbor_radius, cfg.max_neighbors)
             gn = index[:, :1] * N + np.maximum(nb, 0)
             nb_xy, nb_valid = flat_xy[gn], flat_valid[gn] & (nb >= 0)[..., None]
+        return g, flat_xy[g], flat_valid[g], nb_xy, nb_valid
+
+    def predict(self, obs: Observation) -> Prediction:
+        check_compatible(self, obs)
+        S, N, _ = obs.shape
+        K, F = self.num_modes, self.fut_len
+        g, *rows = self._rows(obs.xy, obs.valid & obs.agent_mask[..., None])
         traj = np.zeros((S * N, K, F, 2))
         prob = np.full((S * N, K), 1.0 / K)
         if g.size:
-            traj[g], prob[g] = self.modes(flat_xy[g], flat_valid[g], nb_xy, nb_valid)
+            traj[g], prob[g] = self.modes(*rows)
         return sort_modes(traj.reshape(S, N, K, F, 2), prob.reshape(S, N, K))
 
     def forward_batch(self, batch: Any, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -317,6 +333,30 @@ class SocialKNN(KNearestNeighbors):
     def __init__(self, frame_dt: float, obs_len: int = 20, fut_len: int = 30, num_modes: int = 6,
                  social: bool = True, **hparams: Any) -> None:
         super().__init__(frame_dt, obs_len, fut_len, num_modes, social=social, **hparams)
+
+    def predict_top_rows(self, xy: np.ndarray, valid: np.ndarray, heading: np.ndarray, steps: int,
+                         rng: np.random.Generator, frame_dt: float) -> np.ndarray:
+        """[S, N, steps, 2] float64: the top mode of `predict`'s first `steps` points on scenes whose
+        every row is an agent (xy [S, N, T, 2], valid [S, N, T]), bit for bit, as DESPOT's search asks
+        for it (``exo_mode=top``, `despot/exo.py`): the same neighbours, only the mode `sort_modes`
+        puts first is mapped back, no `Observation`, no sort. Nothing is drawn from `rng`; heading is
+        not read. (KNN has none: its distinct rows, `rows_independent`, are cheaper still.)"""
+        if abs(float(frame_dt) - self.frame_dt) > 1e-9:
+            raise ValueError(f"model {self.name!r} was fitted at frame_dt {self.frame_dt} s, the search runs at "
+                             f"{frame_dt} s")
+        S, N = valid.shape[:2]
+        steps = min(max(int(steps), 1), self.fut_len)
+        g, *rows = self._rows(xy, valid)
+        out = np.zeros((S * N, steps, 2))
+        if g.size:
+            idx, dist, a = self.neighbours(*rows)
+            p = self.probabilities_of(dist)
+            # sort_modes' first mode: its stable sort of the renormalised probabilities puts the first
+            # largest one first
+            top = np.argmax(p / p.sum(-1, keepdims=True), axis=-1)
+            chosen = self._state()[3][idx[np.arange(idx.shape[0]), top], :steps]
+            out[g] = offsets_to_positions(chosen[:, None], a)[:, 0]
+        return out.reshape(S, N, steps, 2)
 
 
 # S-KNN takes KNN's keywords (social defaulting to True): say so in its signature, so that the

@@ -16,7 +16,7 @@ from wm_bench.closedloop.episode import EpisodeConfig, run_world
 from wm_bench.closedloop.planning.history import History
 from wm_bench.closedloop.planning.base import PredictorFailure
 from wm_bench.models.cv import ConstantVelocity
-from wm_bench.models.knn import KNearestNeighbors
+from wm_bench.models.knn import KNearestNeighbors, SocialKNN
 from wm_bench.models.lstm import LSTMPredictor
 from wm_bench.models.slstm import SocialFeaturesLSTM
 
@@ -100,13 +100,23 @@ def test_kernel_and_protocol_build_the_same_tree(straight, warm_sim) -> None:
     np.testing.assert_array_equal(outs[0].pred_xy, outs[1].pred_xy)
 
 
-@pytest.mark.parametrize("cls", [LSTMPredictor, SocialFeaturesLSTM])
-def test_top_mode_rows_and_protocol_build_the_same_tree(straight, warm_sim, cls) -> None:
-    # The LSTMs' fast path (predict_top_rows) draws and returns what their predict_steps does.
+def _fitted_sknn() -> SocialKNN:
+    """S-KNN fitted on straight tracks at assorted speeds, each with two neighbours beside it."""
+    rng = np.random.default_rng(1)
+    speed = rng.uniform(0.0, 1.5, (300, 1, 1))
+    hist = np.cumsum(speed * [1.0, 0.0] + rng.normal(0.0, 0.02, (300, 50, 2)), axis=1)
+    nb = hist[:, None, :20] + rng.uniform(-8, 8, (300, 2, 1, 2))
+    return SocialKNN(0.3).fit(hist[:, :20], np.ones((300, 20), bool), hist[:, 20:], nb, np.ones((300, 2, 20), bool))
+
+
+@pytest.mark.parametrize("make", [lambda: LSTMPredictor(0.3), lambda: SocialFeaturesLSTM(0.3), _fitted_sknn],
+                         ids=["lstm", "slstm_features", "sknn"])
+def test_top_mode_rows_and_protocol_build_the_same_tree(straight, warm_sim, make) -> None:
+    # The fast path (predict_top_rows) draws and returns what predict_steps / predict does.
     outs = []
     for kernel in ("on", "off"):
         torch.manual_seed(0)
-        planner = DespotPlanner(cls(0.3), kernel=kernel)
+        planner = DespotPlanner(make(), kernel=kernel)
         assert planner.use_kernel == (kernel == "on")
         outs.append(planner.plan(context(stopped_car_scene(straight), straight, planner,
                                          _budget(BudgetConfig(kind="calls", calls=40)))))

@@ -12,9 +12,10 @@ rows directly: no `Observation`, no mode sort, only the F points wanted. It is u
 ``exo_mode=top`` only (sampling a mode needs the probabilities).
 
 Top-mode rows (optional, part of the kernel switch): a predictor with ``predict_top_rows(xy, valid,
-heading, steps, rng, frame_dt) -> [B, R, steps, 2]`` (the LSTMs, `wm_bench.models.lstm`) returns the
-top mode of its `predict_steps` on the gathered histories, bit for bit, without the `Observation`,
-the batch features it does not read or the modes the search does not use.
+heading, steps, rng, frame_dt) -> [B, R, steps, 2]`` (the LSTMs, `wm_bench.models.lstm`, and S-KNN,
+`wm_bench.models.knn`) returns the top mode of its `predict_steps` (or `predict`) on the gathered
+histories, bit for bit, without the `Observation`, the batch features it does not read or the modes
+the search does not use.
 
 Distinct rows (optional, part of the kernel switch): a predictor whose ``rows_independent`` is
 true (KNN: a row's prediction depends on its own history alone, bit for bit) is asked once per
