@@ -1,9 +1,9 @@
 """Inference of the release's LSTM encoder-decoder (`wm_bench.models.lstm`) in one numba call.
 
-Why: at the release's sizes (hidden 16, decoder 24, 100-600 rows a call) torch spends its time in
-per-op dispatch and small-GEMM set-up, and DESPOT calls the model up to a thousand times a planning
-step. The same network with the rows on the innermost (vectorised) axis takes about a third of the
-time, and can decode only the modes a caller reads.
+Why: DESPOT calls the model up to a thousand times a planning step, and at the release's sizes
+(hidden 16, decoder 24, 100-600 rows a call) torch's forward took 1.4-1.7 ms for 105 rows and one
+decoded step. The same network with the rows on the innermost (vectorised) axis takes about a third
+of that, and can decode only the modes a caller reads.
 
 Row invariance, by construction: every output is made of IEEE float32 additions, multiplications,
 divisions and comparisons in a fixed order per row (weights accumulated in index order, no fused
