@@ -162,19 +162,24 @@ def _frame_rows_kernel(pos, mask, rows, ox, oy, c, s, out, out_mask):  # pragma:
                     out[b, m, t, 1] = 0.0
 
 
-def _frame_rows(pos: np.ndarray, mask: np.ndarray, rows: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _frames(poses: np.ndarray) -> tuple[np.ndarray, ...]:
+    """(ox, oy, cos, sin) [B] of poses [B, 3], the cos / sin as `state_features` takes them."""
+    h0 = poses[:, 2][:, None, None]
+    return (np.ascontiguousarray(poses[:, 0]), np.ascontiguousarray(poses[:, 1]), np.cos(h0).ravel(),
+            np.sin(h0).ravel())
+
+
+def _frame_rows(pos: np.ndarray, mask: np.ndarray, rows: np.ndarray,
+                frames: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray]:
     """`state_features`' first two columns in float32 (the same float64 expressions, zeros where the
-    mask is False) of the rows pos[rows] in the frames of poses [B, 3], and mask[rows] & (rows >= 0),
-    without the gathered copies: pos [G, T, 2] float64, mask [G, T], rows [B, M] indices into G (-1: none).
-    Returns [B, M, T, 2] float32 and [B, M, T] bool. (A search's neighbour block is [B, 32, T, 2]:
-    numpy's temporaries of it were most of an S-LSTM call.)"""
-    h0 = poses[:, 2][:, None, None]  # cos / sin as `state_features` takes them
-    c, s = np.cos(h0).ravel(), np.sin(h0).ravel()
+    mask is False) of the rows pos[rows] in the frames `_frames(poses)` of poses [B, 3], and
+    mask[rows] & (rows >= 0), without the gathered copies: pos [G, T, 2] float64, mask [G, T], rows
+    [B, M] indices into G (-1: none). Returns [B, M, T, 2] float32 and [B, M, T] bool. (A search's
+    neighbour block is [B, 32, T, 2]: numpy's temporaries of it were most of an S-LSTM call.)"""
     B, M = rows.shape
     out, out_mask = np.empty((B, M, pos.shape[1], 2), np.float32), np.empty((B, M, pos.shape[1]), bool)
     _frame_rows_kernel(np.ascontiguousarray(pos, dtype=np.float64), np.ascontiguousarray(mask, dtype=np.bool_),
-                       np.ascontiguousarray(rows, dtype=np.int64), np.ascontiguousarray(poses[:, 0]),
-                       np.ascontiguousarray(poses[:, 1]), c, s, out, out_mask)
+                       np.ascontiguousarray(rows, dtype=np.int64), *frames, out, out_mask)
     return out, out_mask
 
 
@@ -192,13 +197,14 @@ def row_positions(xy: np.ndarray, valid: np.ndarray, heading: np.ndarray, obs_le
     pos, mask = xy.reshape(S * N, T, 2), valid.reshape(S * N, T)
     g = scene * N + row
     poses = agent_poses(pos[g], heading.reshape(S * N, T)[g], mask[g])
-    history, history_mask = _frame_rows(pos, mask, g[:, None], poses)
+    frames = _frames(poses)
+    history, history_mask = _frame_rows(pos, mask, g[:, None], frames)
     if max_neighbors == 0:
         return RowPositions(index, poses, history[:, 0], history_mask[:, 0], np.zeros((g.size, 0, T, 2), np.float32),
                             np.zeros((g.size, 0, T), bool))
     nb, _ = scene_neighbors(np.nan_to_num(pos[:, -1]).reshape(S, N, 2), mask[:, -1].reshape(S, N), scene, row,
                             neighbor_radius, max_neighbors)
-    neighbors, nb_mask = _frame_rows(pos, mask, np.where(nb >= 0, scene[:, None] * N + nb, -1), poses)
+    neighbors, nb_mask = _frame_rows(pos, mask, np.where(nb >= 0, scene[:, None] * N + nb, -1), frames)
     return RowPositions(index, poses, history[:, 0], history_mask[:, 0], neighbors, nb_mask)
 
 

@@ -41,8 +41,7 @@ from wm_bench.data.batch import AgentBatch
 from wm_bench.data.samples import SampleConfig, world_from_agent
 from wm_bench.models.adapt import batch_to_prediction, observation_to_batch, row_positions
 from wm_bench.models.features import ArgoInputs, argoverse_inputs, deltas_to_positions, future_deltas
-from wm_bench.models.lstm_kernel import KernelWeights, kernel_weights, source_tensors
-from wm_bench.models.lstm_kernel import rollout as kernel_rollout
+from wm_bench.models import lstm_kernel
 from wm_bench.models.protocol import Observation, Prediction, check_compatible
 
 
@@ -144,13 +143,13 @@ class LSTMPredictor(nn.Module):
             e = torch.relu(nn.functional.linear(h, w, b))
         return self.head(torch.stack(hs, dim=1)).reshape(R, K, -1, 2)
 
-    def kernel_weights(self) -> KernelWeights:
+    def kernel_weights(self) -> lstm_kernel.KernelWeights:
         """The weights `lstm_kernel` reads, rebuilt when a parameter has changed (an optimiser step or
         `load_state_dict` bumps the tensor's version; a copy of the module has new storage)."""
-        key = tuple((t.data_ptr(), t._version) for t in source_tensors(self))
+        key = tuple((t.data_ptr(), t._version) for t in lstm_kernel.source_tensors(self))
         cached = self.__dict__.get("_kernel_cache")
         if cached is None or cached[0] != key:
-            cached = (key, kernel_weights(self))
+            cached = (key, lstm_kernel.kernel_weights(self))
             self.__dict__["_kernel_cache"] = cached
         return cached[1]
 
@@ -158,7 +157,7 @@ class LSTMPredictor(nn.Module):
         """Predicted deltas [R, M, steps, 2] float64 of encoder inputs [R, T, F] (float64, rounded to
         float32 as `rollout`'s callers round them) and noise [R, K, noise_dim], the first M = `modes`
         draws (default all): the inference network (`lstm_kernel`)."""
-        out = kernel_rollout(self.kernel_weights(), features.astype(np.float32), noise, steps, modes)
+        out = lstm_kernel.rollout(self.kernel_weights(), features.astype(np.float32), noise, steps, modes)
         return out.astype(np.float64)
 
     def trajectories(self, batch: AgentBatch, noise: Tensor, steps: int | None = None) -> Tensor:
@@ -226,7 +225,7 @@ class LSTMPredictor(nn.Module):
         S, N = obs.agent_mask.shape
         noise = scene_normals(obs.rng, S, (N, self.num_modes, self.noise_dim))[index[:, 0], index[:, 1]]
         inp = self.inputs(batch)
-        traj = torch.from_numpy(deltas_to_positions(self.decode(inp.features, noise, steps), inp))
+        traj = deltas_to_positions(self.decode(inp.features, noise, steps), inp)
         return batch_to_prediction(traj, np.full(traj.shape[:2], 1.0 / self.num_modes), batch, index, obs)
 
     @torch.inference_mode()
