@@ -275,3 +275,35 @@ def test_lanes_left_for_later_fill_to_the_same_features(summit_maps):
     n = int(full.num_lanes[1])
     np.testing.assert_array_equal(f1[0], full.lanes[1, :n])
     np.testing.assert_array_equal(m1[0], full.lanes_mask[1, :n])
+
+
+def _reference_agent_poses(pos, heading, mask):  # the numpy expressions the numba pass replaced
+    R, T = mask.shape
+    idx = np.where(mask, np.arange(T), -1)
+    i1 = idx.max(axis=1)
+    i0 = np.where(idx == i1[:, None], -1, idx).max(axis=1)
+    r = np.arange(R)
+    p1 = np.where((i1 >= 0)[:, None], pos[r, np.maximum(i1, 0)], 0.0)
+    with np.errstate(invalid="ignore"):
+        d = p1 - pos[r, np.maximum(i0, 0)]
+        h_disp = np.where((i0 >= 0) & (np.hypot(d[:, 0], d[:, 1]) > 0), np.arctan2(d[:, 1], d[:, 0]), 0.0)
+    h = heading[r, np.maximum(i1, 0)]
+    return np.column_stack([np.nan_to_num(p1), np.where((i1 >= 0) & np.isfinite(h), h, h_disp)])
+
+
+def test_compiled_agent_poses_are_the_numpy_expressions_bit_for_bit():
+    from wm_bench.data.samples import agent_poses
+
+    rng = np.random.default_rng(4)
+    for trial in range(60):
+        R, T = int(rng.integers(0, 30)), int(rng.integers(1, 22))
+        pos = rng.normal(0, 50, (R, T, 2))
+        mask = rng.random((R, T)) < rng.random()
+        heading = np.where(rng.random((R, T)) < 0.4, np.nan, rng.normal(0, 2, (R, T)))
+        if trial % 3 == 0 and T > 1:
+            pos[:, -2] = pos[:, -1]  # no displacement: heading 0
+        if trial % 5 == 0 and R:
+            pos[0, :, 0] = [np.nan, np.inf, -np.inf][trial % 3]
+        got = agent_poses(pos, heading, mask)
+        assert got.shape == (R, 3)
+        assert np.array_equal(got, _reference_agent_poses(pos, heading, mask), equal_nan=True)

@@ -172,3 +172,51 @@ def test_social_columns_follow_the_deltas_and_step_zero_is_zeroed():
     np.testing.assert_array_equal(x[0, 80:], a.features[0, :, 4])
     with pytest.raises(ValueError, match="frame_dt"):
         argoverse_inputs(agent, valid, nb, nbv)
+
+
+def _reference_edge_fill(xy, valid):  # the numpy expressions the numba pass replaced
+    T = valid.shape[-1]
+    idx = np.where(valid, np.arange(T), -1)
+    np.maximum.accumulate(idx, axis=-1, out=idx)
+    idx = np.where(idx < 0, np.argmax(valid, axis=-1)[..., None], idx)
+    out = np.take_along_axis(xy, idx[..., None], axis=-2)
+    return np.where(valid.any(-1)[..., None, None], out, 0.0)
+
+
+def _reference_from_norm(points, frame):
+    ex = (slice(None),) + (None,) * (points.ndim - 2)
+    c, s = frame.cos[ex], frame.sin[ex]
+    x, y = points[..., 0], points[..., 1]
+    return np.stack([c * x - s * y + frame.origin[:, 0][ex], s * x + c * y + frame.origin[:, 1][ex]], axis=-1)
+
+
+def _reference_to_norm(points, frame):
+    ex = (slice(None),) + (None,) * (points.ndim - 2)
+    x, y = points[..., 0] - frame.origin[:, 0][ex], points[..., 1] - frame.origin[:, 1][ex]
+    c, s = frame.cos[ex], frame.sin[ex]
+    return np.stack([c * x + s * y, c * y - s * x], axis=-1)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_compiled_frames_and_fills_are_the_numpy_expressions_bit_for_bit(dtype):
+    from wm_bench.models.features import from_norm, norm_frame, to_norm
+
+    rng = np.random.default_rng(3)
+    for trial in range(40):
+        R, T = int(rng.integers(1, 30)), int(rng.integers(1, 22))
+        xy = rng.normal(0, 40, (R, T, 2)).astype(dtype)
+        valid = rng.random((R, T)) < rng.random()
+        if trial % 4 == 0:
+            xy[rng.random((R, T)) < 0.2] = np.nan  # NaN at valid frames travels as it is
+        got = edge_fill(xy, valid)
+        assert got.dtype == dtype and np.array_equal(got, _reference_edge_fill(xy, valid), equal_nan=True)
+        assert np.array_equal(edge_fill(xy[None], valid[None])[0], got, equal_nan=True)  # leading axes
+        inp = argoverse_inputs(np.nan_to_num(xy), valid)
+        pts = rng.normal(0, 20, (R, 6, 5, 2)).astype(dtype)
+        assert np.array_equal(to_norm(pts, inp.frame), _reference_to_norm(pts, inp.frame))
+        assert np.array_equal(from_norm(pts, inp.frame), _reference_from_norm(pts, inp.frame))
+        for d in (pts, pts[:, 0]):  # [R, K, F, 2] and [R, F, 2]
+            want = _reference_from_norm(np.cumsum(d, axis=-2) + inp.last[(slice(None),) + (None,) * (d.ndim - 2)],
+                                        inp.frame)
+            assert np.array_equal(deltas_to_positions(d, inp), want)
+        assert np.array_equal(norm_frame(edge_fill(np.nan_to_num(xy).astype(np.float64), valid)).cos, inp.frame.cos)

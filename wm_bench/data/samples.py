@@ -22,7 +22,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import math
+
 import numpy as np
+import wm_bench.jitcache  # noqa: F401  (before any @njit: caches keyed on all numba sources)
+from numba import njit
 
 from wm_bench.data.lane_vectors import LanePieces, lane_features_into, select_lanes
 from wm_bench.data.scenario import Scenario
@@ -153,18 +157,44 @@ def agent_poses(pos: np.ndarray, heading: np.ndarray, mask: np.ndarray) -> np.nd
 
     pos [R, T, 2], heading [R, T], mask [R, T]; rows with no masked frame get (0, 0, 0).
     """
+    R = mask.shape[0]
+    out, d, need = np.empty((R, 3)), np.empty((R, 2)), np.empty(R, np.bool_)
+    f64 = np.float64
+    _poses_kernel(np.ascontiguousarray(pos, dtype=f64), np.ascontiguousarray(heading, dtype=f64),
+                  np.ascontiguousarray(mask, dtype=np.bool_), out, d, need)
+    if need.any():  # numpy's arctan2, not numba's libm call: the same bits as every other heading here
+        out[need, 2] = np.arctan2(d[need, 1], d[need, 0])
+    return out
+
+
+@njit(cache=True)
+def _poses_kernel(pos, heading, mask, out, d, need):  # pragma: no cover - compiled
+    """out [R, 3] = the position at the last masked frame (nan_to_num'd; 0 with none) and its finite
+    heading, else 0; need [R]: the heading is to come from the displacement d [R, 2] from the
+    previous masked frame instead (finite heading missing, and the displacement nonzero)."""
     R, T = mask.shape
-    idx = np.where(mask, np.arange(T), -1)
-    i1 = idx.max(axis=1)
-    i0 = np.where(idx == i1[:, None], -1, idx).max(axis=1)
-    r = np.arange(R)
-    p1 = np.where((i1 >= 0)[:, None], pos[r, np.maximum(i1, 0)], 0.0)
-    p0 = pos[r, np.maximum(i0, 0)]
-    d = p1 - p0
-    h_disp = np.where((i0 >= 0) & (np.hypot(d[:, 0], d[:, 1]) > 0), np.arctan2(d[:, 1], d[:, 0]), 0.0)
-    h = heading[r, np.maximum(i1, 0)]
-    h = np.where((i1 >= 0) & np.isfinite(h), h, h_disp)
-    return np.column_stack([np.nan_to_num(p1), h])
+    big = 1.7976931348623157e308  # np.nan_to_num's stand-in for infinity
+    for r in range(R):
+        i0, i1 = -1, -1
+        for t in range(T):
+            if mask[r, t]:
+                i0, i1 = i1, t
+        x1, y1 = (pos[r, i1, 0], pos[r, i1, 1]) if i1 >= 0 else (0.0, 0.0)
+        dx, dy = x1 - pos[r, max(i0, 0), 0], y1 - pos[r, max(i0, 0), 1]
+        d[r, 0], d[r, 1] = dx, dy
+        # hypot(dx, dy) > 0, as C's hypot has it (infinite wins over NaN)
+        moved = (math.isinf(dx) or math.isinf(dy)
+                 or ((dx != 0.0 or dy != 0.0) and not math.isnan(dx) and not math.isnan(dy)))
+        h = heading[r, max(i1, 0)]
+        ok = i1 >= 0 and math.isfinite(h)
+        need[r] = not ok and i0 >= 0 and moved
+        out[r, 2] = h if ok else 0.0
+        out[r, 0], out[r, 1] = _nan_to_num(x1, big), _nan_to_num(y1, big)
+
+
+@njit(cache=True, inline="always")
+def _nan_to_num(v, big):  # pragma: no cover - compiled
+    return 0.0 if math.isnan(v) else (big if v == math.inf else (-big if v == -math.inf else v))
 
 
 def world_from_agent(poses: np.ndarray) -> np.ndarray:

@@ -1,5 +1,8 @@
-"""The Argoverse-1 baseline features (spec predictors.md 3.3-3.4): numpy over tracks, with one numba
-pass per track for the social features.
+"""The Argoverse-1 baseline features (spec predictors.md 3.3-3.4): numpy over tracks, with numba
+passes for the social features, the edge fill and the frame changes (a DESPOT search calls these
+hundreds of times a step on a hundred rows, where numpy's temporaries cost more than the arithmetic;
+the passes compute numpy's float64 expressions in numpy's order, so the same bits, and trigonometry
+stays in numpy).
 
 Used by KNN / S-KNN (`wm_bench.models.knn`) and by the release's LSTM with social features
 (`slstm_features`). R = tracks, M = neighbours per track, T = history frames, F = future frames.
@@ -63,14 +66,13 @@ class NormFrame(NamedTuple):
 
 def edge_fill(xy: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """[..., T, 2] positions with invalid frames replaced by the previous valid one (before the first
-    valid frame: the first one); all-invalid tracks become zeros. valid [..., T] bool."""
+    valid frame: the first one); all-invalid tracks become zeros. valid [..., T] bool; xy's dtype."""
+    xy = np.asarray(xy)
     T = valid.shape[-1]
-    idx = np.where(valid, np.arange(T), -1)
-    np.maximum.accumulate(idx, axis=-1, out=idx)
-    first = np.argmax(valid, axis=-1)[..., None]
-    idx = np.where(idx < 0, first, idx)
-    out = np.take_along_axis(xy, idx[..., None], axis=-2)
-    return np.where(valid.any(-1)[..., None, None], out, 0.0)
+    out = np.empty(xy.shape, xy.dtype if xy.dtype.kind == "f" else np.float64)
+    _edge_fill_kernel(np.ascontiguousarray(xy.reshape(-1, T, 2), dtype=out.dtype),
+                      np.ascontiguousarray(np.reshape(valid, (-1, T)), dtype=np.bool_), out.reshape(-1, T, 2))
+    return out
 
 
 def norm_frame(xy_filled: np.ndarray) -> NormFrame:
@@ -82,20 +84,43 @@ def norm_frame(xy_filled: np.ndarray) -> NormFrame:
 
 
 def to_norm(points: np.ndarray, frame: NormFrame) -> np.ndarray:
-    """Points [R, ..., 2] into the normalised frames."""
-    ex = (slice(None),) + (None,) * (points.ndim - 2)
-    x = points[..., 0] - frame.origin[:, 0][ex]
-    y = points[..., 1] - frame.origin[:, 1][ex]
-    c, s = frame.cos[ex], frame.sin[ex]
-    return np.stack([c * x + s * y, c * y - s * x], axis=-1)
+    """Points [R, ..., 2] into the normalised frames (float64)."""
+    return _framed(points, frame, _to_norm_kernel)
 
 
 def from_norm(points: np.ndarray, frame: NormFrame) -> np.ndarray:
-    """Normalised points [R, ..., 2] back to the frame the tracks came in."""
-    ex = (slice(None),) + (None,) * (points.ndim - 2)
-    c, s = frame.cos[ex], frame.sin[ex]
-    x, y = points[..., 0], points[..., 1]
-    return np.stack([c * x - s * y + frame.origin[:, 0][ex], s * x + c * y + frame.origin[:, 1][ex]], axis=-1)
+    """Normalised points [R, ..., 2] back to the frame the tracks came in (float64)."""
+    return _framed(points, frame, _from_norm_kernel)
+
+
+def _framed(points: np.ndarray, frame: NormFrame, kernel) -> np.ndarray:
+    # One numba pass over [R, P, 2] instead of numpy's six temporaries: the same float64 expressions
+    # in the same order, so the same bits.
+    points = np.asarray(points)
+    R = points.shape[0]
+    out = np.empty(points.shape, np.float64)
+    f64 = np.float64
+    kernel(np.ascontiguousarray(points.reshape(R, -1, 2), dtype=f64), np.ascontiguousarray(frame.origin, dtype=f64),
+           np.ascontiguousarray(frame.cos, dtype=f64), np.ascontiguousarray(frame.sin, dtype=f64), out.reshape(R, -1, 2))
+    return out
+
+
+@njit(cache=True)
+def _to_norm_kernel(p, origin, c, s, out):  # pragma: no cover - compiled
+    for r in range(p.shape[0]):
+        for i in range(p.shape[1]):
+            x, y = p[r, i, 0] - origin[r, 0], p[r, i, 1] - origin[r, 1]
+            out[r, i, 0] = c[r] * x + s[r] * y
+            out[r, i, 1] = c[r] * y - s[r] * x
+
+
+@njit(cache=True)
+def _from_norm_kernel(p, origin, c, s, out):  # pragma: no cover - compiled
+    for r in range(p.shape[0]):
+        for i in range(p.shape[1]):
+            x, y = p[r, i, 0], p[r, i, 1]
+            out[r, i, 0] = c[r] * x - s[r] * y + origin[r, 0]
+            out[r, i, 1] = s[r] * x + c[r] * y + origin[r, 1]
 
 
 @njit(cache=True, inline="always")
@@ -152,6 +177,12 @@ def _fill(xy, valid, out):  # pragma: no cover - compiled
         if valid[t]:
             px, py = xy[t, 0], xy[t, 1]
         out[t, 0], out[t, 1] = px, py
+
+
+@njit(cache=True)
+def _edge_fill_kernel(xy, valid, out):  # pragma: no cover - compiled
+    for r in range(valid.shape[0]):
+        _fill(xy[r], valid[r], out[r])
 
 
 @njit(cache=True)
@@ -268,5 +299,29 @@ def offsets_to_positions(offsets: np.ndarray, inputs: ArgoInputs) -> np.ndarray:
 
 
 def deltas_to_positions(deltas: np.ndarray, inputs: ArgoInputs) -> np.ndarray:
-    """Normalised future deltas [R, ..., F, 2] back to positions in the histories' frame."""
-    return offsets_to_positions(np.cumsum(deltas, axis=-2), inputs)
+    """Normalised future deltas [R, ..., F, 2] back to positions in the histories' frame (float64):
+    `offsets_to_positions` of their cumulative sum (in the deltas' dtype, as np.cumsum), in one pass."""
+    deltas = np.asarray(deltas)
+    if deltas.dtype.kind != "f":
+        deltas = deltas.astype(np.float64)
+    R, F = deltas.shape[0], deltas.shape[-2]
+    out = np.empty(deltas.shape, np.float64)
+    f64 = np.float64
+    fr = inputs.frame
+    _deltas_kernel(np.ascontiguousarray(deltas.reshape(R, -1, F, 2)), np.ascontiguousarray(inputs.last, dtype=f64),
+                   np.ascontiguousarray(fr.origin, dtype=f64), np.ascontiguousarray(fr.cos, dtype=f64),
+                   np.ascontiguousarray(fr.sin, dtype=f64), out.reshape(R, -1, F, 2))
+    return out
+
+
+@njit(cache=True)
+def _deltas_kernel(d, last, origin, c, s, out):  # pragma: no cover - compiled
+    for r in range(d.shape[0]):
+        for k in range(d.shape[1]):
+            ax, ay = d[r, k, 0, 0], d[r, k, 0, 1]  # the sum in the deltas' dtype, as np.cumsum keeps it
+            for t in range(d.shape[2]):
+                if t > 0:
+                    ax, ay = ax + d[r, k, t, 0], ay + d[r, k, t, 1]
+                x, y = np.float64(ax) + last[r, 0], np.float64(ay) + last[r, 1]
+                out[r, k, t, 0] = c[r] * x - s[r] * y + origin[r, 0]
+                out[r, k, t, 1] = s[r] * x + c[r] * y + origin[r, 1]

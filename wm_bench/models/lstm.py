@@ -42,6 +42,7 @@ from wm_bench.data.samples import SampleConfig, world_from_agent
 from wm_bench.models.adapt import batch_to_prediction, observation_to_batch, row_positions
 from wm_bench.models.features import ArgoInputs, argoverse_inputs, deltas_to_positions, future_deltas
 from wm_bench.models import lstm_kernel
+from wm_bench.models.normals import seeded_normals
 from wm_bench.models.protocol import Observation, Prediction, check_compatible
 
 
@@ -69,10 +70,8 @@ def scene_normals(rng: np.random.Generator, num_scenes: int, shape: tuple[int, .
     the s-th draw of `rng`: a call on S scenes draws what S one-scene calls sharing `rng` draw, and
     numpy fills in order, so the entries of row r do not depend on how many padding rows follow
     (torch's vectorised normal fill redraws the tail of a tensor whose size is not a multiple of 16)."""
-    out = np.empty((num_scenes, *shape), np.float32)
-    for s in range(num_scenes):
-        np.random.default_rng(int(rng.integers(2**63))).standard_normal(shape, dtype=np.float32, out=out[s])
-    return out
+    # One array draw of the seeds is the S scalar draws; `normals` fills numpy's streams in numba.
+    return seeded_normals(rng.integers(2**63, size=num_scenes), shape)
 
 
 class LSTMPredictor(nn.Module):
