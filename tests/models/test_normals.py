@@ -30,6 +30,15 @@ def test_normals_are_numpys_bit_for_bit_wedges_and_tail_included():
     assert (np.abs(got) > normals.NOR_R).sum() > 100
 
 
+# Seeds whose draws reach a wedge test on the boundary within their first 1e5 normals: a float32
+# exp(-x^2 / 2) (numba's copy of numpy's generator) decides it the other way from numpy's double exp, and
+# every later draw differs (found by a search of 1,200 seeds x 1e6 draws against numpy: 47 such seeds).
+@pytest.mark.parametrize("seed", [794, 1015, 604, 736])
+def test_wedge_decisions_are_numpys_where_a_float32_exp_flips_them(seed):
+    want = np.random.default_rng(seed).standard_normal(100_000, dtype=np.float32)
+    assert np.array_equal(normals.seeded_normals(np.array([seed]), (100_000,))[0], want)
+
+
 def test_scene_normals_is_one_numpy_generator_per_scene():
     a, b = np.random.default_rng(7), np.random.default_rng(7)
     got = scene_normals(a, 3, (21, 6, 8))

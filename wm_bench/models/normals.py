@@ -11,7 +11,9 @@ reproduced in numba:
 2. PCG64 seeded from those words: a 128-bit LCG with numpy's default multiplier, XSL-RR output, and
    the 32-bit draws taken from a 64-bit draw low half first;
 3. the float32 ziggurat of 256 boxes (numpy's ``random_standard_normal_f``), using the tables numba
-   ships for its own copy of numpy's generator.
+   ships for its own copy of numpy's generator. (That copy tests a wedge against a float32 exp where
+   numpy's C takes the double exp; here it is numpy's. The float32 test flips about one decision in
+   1e9 draws, and with it every later draw of that scene.)
 
 `tests/models/test_normals.py` checks every stage against numpy (the pool, the PCG64 state, millions
 of normals that reach the ziggurat's wedges and tail); a numpy or numba release that changes any of
@@ -173,8 +175,13 @@ def fill_normals(seeds, out):  # pragma: no cover - compiled
                         x = -x
                     break
                 hi, lo, has, buf, r1 = _next32(hi, lo, ihi, ilo, has, buf)
-                if (FI[idx - 1] - FI[idx]) * _float(r1) + FI[idx] < np.float32(np.exp(np.float32(-0.5) * x * x)):
-                    break  # a wedge's point under the density
+                # a wedge's point under the density: numpy's C compares the float32 point with the
+                # double exp(-0.5 * x * x); a float32 exp flips about one decision in 1e9 draws, and
+                # every draw of the scene after it (numba's own generator has that flip)
+                y = (FI[idx - 1] - FI[idx]) * _float(r1) + FI[idx]
+                x64 = np.float64(x)
+                if np.float64(y) < math.exp(-0.5 * x64 * x64):
+                    break
             out[s, i] = x
 
 
