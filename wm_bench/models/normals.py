@@ -12,8 +12,8 @@ reproduced in numba:
    the 32-bit draws taken from a 64-bit draw low half first;
 3. the float32 ziggurat of 256 boxes (numpy's ``random_standard_normal_f``), using the tables numba
    ships for its own copy of numpy's generator. (That copy tests a wedge against a float32 exp where
-   numpy's C takes the double exp; here it is numpy's. The float32 test flips about one decision in
-   1e9 draws, and with it every later draw of that scene.)
+   numpy's C takes the double exp; here it is numpy's. The float32 test flips about one draw in
+   3e7, and with it every later draw of that scene.)
 
 `tests/models/test_normals.py` checks every stage against numpy (the pool, the PCG64 state, millions
 of normals that reach the ziggurat's wedges and tail); a numpy or numba release that changes any of
@@ -176,7 +176,7 @@ def fill_normals(seeds, out):  # pragma: no cover - compiled
                     break
                 hi, lo, has, buf, r1 = _next32(hi, lo, ihi, ilo, has, buf)
                 # a wedge's point under the density: numpy's C compares the float32 point with the
-                # double exp(-0.5 * x * x); a float32 exp flips about one decision in 1e9 draws, and
+                # double exp(-0.5 * x * x); a float32 exp flips about one draw in 3e7, and
                 # every draw of the scene after it (numba's own generator has that flip)
                 y = (FI[idx - 1] - FI[idx]) * _float(r1) + FI[idx]
                 x64 = np.float64(x)
