@@ -177,7 +177,7 @@ def fill_normals(seeds, out):  # pragma: no cover - compiled
                 hi, lo, has, buf, r1 = _next32(hi, lo, ihi, ilo, has, buf)
                 # a wedge's point under the density: numpy's C compares the float32 point with the
                 # double exp(-0.5 * x * x); a float32 exp flips about one draw in 3e7, and
-                # every draw of the scene after it (numba's own generator has that flip)
+                # every draw of the scene after it (numba's own copy of the generator tests in float32)
                 y = (FI[idx - 1] - FI[idx]) * _float(r1) + FI[idx]
                 x64 = np.float64(x)
                 if np.float64(y) < math.exp(-0.5 * x64 * x64):
