@@ -99,10 +99,14 @@ def _framed(points: np.ndarray, frame: NormFrame, kernel) -> np.ndarray:
     points = np.asarray(points)
     R = points.shape[0]
     out = np.empty(points.shape, np.float64)
-    f64 = np.float64
-    kernel(np.ascontiguousarray(points.reshape(R, -1, 2), dtype=f64), np.ascontiguousarray(frame.origin, dtype=f64),
-           np.ascontiguousarray(frame.cos, dtype=f64), np.ascontiguousarray(frame.sin, dtype=f64), out.reshape(R, -1, 2))
+    kernel(np.ascontiguousarray(points.reshape(R, -1, 2), dtype=np.float64), *_frame_arrays(frame),
+           out.reshape(R, -1, 2))
     return out
+
+
+def _frame_arrays(frame: NormFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """origin [R, 2], cos [R], sin [R] as the kernels read them (contiguous float64)."""
+    return tuple(np.ascontiguousarray(a, dtype=np.float64) for a in (frame.origin, frame.cos, frame.sin))
 
 
 @njit(cache=True)
@@ -114,13 +118,18 @@ def _to_norm_kernel(p, origin, c, s, out):  # pragma: no cover - compiled
             out[r, i, 1] = c[r] * y - s[r] * x
 
 
+@njit(cache=True, inline="always")
+def _from_norm_point(x, y, ox, oy, c, s):  # pragma: no cover - compiled
+    """`from_norm`'s expressions for one point, in numpy's order."""
+    return c * x - s * y + ox, s * x + c * y + oy
+
+
 @njit(cache=True)
 def _from_norm_kernel(p, origin, c, s, out):  # pragma: no cover - compiled
     for r in range(p.shape[0]):
         for i in range(p.shape[1]):
-            x, y = p[r, i, 0], p[r, i, 1]
-            out[r, i, 0] = c[r] * x - s[r] * y + origin[r, 0]
-            out[r, i, 1] = s[r] * x + c[r] * y + origin[r, 1]
+            out[r, i, 0], out[r, i, 1] = _from_norm_point(p[r, i, 0], p[r, i, 1], origin[r, 0], origin[r, 1],
+                                                          c[r], s[r])
 
 
 @njit(cache=True, inline="always")
@@ -306,11 +315,9 @@ def deltas_to_positions(deltas: np.ndarray, inputs: ArgoInputs) -> np.ndarray:
         deltas = deltas.astype(np.float64)
     R, F = deltas.shape[0], deltas.shape[-2]
     out = np.empty(deltas.shape, np.float64)
-    f64 = np.float64
-    fr = inputs.frame
-    _deltas_kernel(np.ascontiguousarray(deltas.reshape(R, -1, F, 2)), np.ascontiguousarray(inputs.last, dtype=f64),
-                   np.ascontiguousarray(fr.origin, dtype=f64), np.ascontiguousarray(fr.cos, dtype=f64),
-                   np.ascontiguousarray(fr.sin, dtype=f64), out.reshape(R, -1, F, 2))
+    last = np.ascontiguousarray(inputs.last, dtype=np.float64)
+    _deltas_kernel(np.ascontiguousarray(deltas.reshape(R, -1, F, 2)), last, *_frame_arrays(inputs.frame),
+                   out.reshape(R, -1, F, 2))
     return out
 
 
@@ -323,5 +330,4 @@ def _deltas_kernel(d, last, origin, c, s, out):  # pragma: no cover - compiled
                 if t > 0:
                     ax, ay = ax + d[r, k, t, 0], ay + d[r, k, t, 1]
                 x, y = np.float64(ax) + last[r, 0], np.float64(ay) + last[r, 1]
-                out[r, k, t, 0] = c[r] * x - s[r] * y + origin[r, 0]
-                out[r, k, t, 1] = s[r] * x + c[r] * y + origin[r, 1]
+                out[r, k, t, 0], out[r, k, t, 1] = _from_norm_point(x, y, origin[r, 0], origin[r, 1], c[r], s[r])

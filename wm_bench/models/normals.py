@@ -99,28 +99,29 @@ def _mulhi(a, b):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
-def _step(st):  # pragma: no cover - compiled
-    """PCG64's state st = [hi, lo, inc_hi, inc_lo] advanced one step (seeding only)."""
-    hi, lo = st[0], st[1]
-    nlo = lo * MULT_LO
-    nhi = _mulhi(lo, MULT_LO) + hi * MULT_LO + lo * MULT_HI
-    lo2 = nlo + st[3]
-    st[0] = nhi + st[2] + (np.uint64(1) if lo2 < nlo else np.uint64(0))
-    st[1] = lo2
+def _add128(a_hi, a_lo, b_hi, b_lo):  # pragma: no cover - compiled
+    """(hi, lo) of the 128-bit sum a + b, modulo 2**128."""
+    lo = a_lo + b_lo
+    return a_hi + b_hi + (np.uint64(1) if lo < a_lo else np.uint64(0)), lo
+
+
+@njit(cache=True, inline="always")
+def _advance(hi, lo, inc_hi, inc_lo):  # pragma: no cover - compiled
+    """PCG64's LCG step, state * multiplier + increment modulo 2**128, as (hi, lo)."""
+    return _add128(_mulhi(lo, MULT_LO) + hi * MULT_LO + lo * MULT_HI, lo * MULT_LO, inc_hi, inc_lo)
 
 
 @njit(cache=True)
 def pcg64_state(seed):  # pragma: no cover - compiled
     """[4] uint64, PCG64(seed) as numpy seeds it: state hi, lo, increment hi, lo."""
     w = seed_words(seed)
-    st = np.zeros(4, np.uint64)
-    st[2] = (w[2] << np.uint64(1)) | (w[3] >> np.uint64(63))  # inc = (initseq << 1) | 1, 128 bits
-    st[3] = (w[3] << np.uint64(1)) | np.uint64(1)
-    _step(st)
-    lo = st[1] + w[1]
-    st[0] = st[0] + w[0] + (np.uint64(1) if lo < st[1] else np.uint64(0))
-    st[1] = lo
-    _step(st)
+    inc_hi = (w[2] << np.uint64(1)) | (w[3] >> np.uint64(63))  # inc = (initseq << 1) | 1, 128 bits
+    inc_lo = (w[3] << np.uint64(1)) | np.uint64(1)
+    hi, lo = _advance(np.uint64(0), np.uint64(0), inc_hi, inc_lo)
+    hi, lo = _add128(hi, lo, w[0], w[1])
+    hi, lo = _advance(hi, lo, inc_hi, inc_lo)
+    st = np.empty(4, np.uint64)
+    st[0], st[1], st[2], st[3] = hi, lo, inc_hi, inc_lo
     return st
 
 
@@ -130,10 +131,7 @@ def _next32(hi, lo, inc_hi, inc_lo, has, buf):  # pragma: no cover - compiled
     each 64-bit draw: (hi, lo, has, buf, draw). Scalars in and out, so the state stays in registers."""
     if has:
         return hi, lo, False, buf, np.uint32(buf)
-    nlo = lo * MULT_LO
-    nhi = _mulhi(lo, MULT_LO) + hi * MULT_LO + lo * MULT_HI
-    lo = nlo + inc_lo
-    hi = nhi + inc_hi + (np.uint64(1) if lo < nlo else np.uint64(0))
+    hi, lo = _advance(hi, lo, inc_hi, inc_lo)
     x, rot = hi ^ lo, hi >> np.uint64(58)
     v = (x >> rot) | (x << ((np.uint64(64) - rot) & np.uint64(63)))
     return hi, lo, True, v >> np.uint64(32), np.uint32(v & U32)
