@@ -22,8 +22,12 @@ demo: install
 	$(PY) -m wm_bench.cli.demo
 	$(PY) study.py study=demo
 
+# The suite on TEST_WORKERS processes (pytest-xdist), as many as CI's cores: from a fresh clone (numba's
+# cache cold) one process took 12 minutes, two take 8 (README). TEST_WORKERS=0 runs it in this process.
+TEST_WORKERS ?= 2
+
 test: install-dev
-	$(PY) -m pytest
+	$(PY) -m pytest -n $(TEST_WORKERS)
 
 clean-data:
 	rm -rf data/demo
