@@ -4,7 +4,8 @@ peak memory of the plain random shuffle and of the two-level shuffle, with 0 and
 Each configuration runs in a fresh subprocess, so its peak memory (VmHWM of the main process and of
 each worker) is its own. Settings are the bench's: agent-centric training samples, lanes within 50 m,
 32 neighbours, 128 lanes, batch 64. num_workers=0 runs pinned to one core with one torch thread;
-2 workers get both cores (they extract and collate; the main process only receives batches).
+2 workers get both cores (they extract and collate; the main process only receives batches), each with
+the data module's `PREFETCH_BATCHES` batches of prefetch (`wm_bench.data.worker_batches`).
 
 Memory "does not grow with the store's size" is shown by running the two-level loader also on a
 sub-store holding every `--fraction`-th shard (hard links to the same files, its own manifest).
@@ -55,8 +56,10 @@ def _pss_mb(pid: int) -> float | None:
     return _proc_mb(pid, "smaps_rollup", "Pss:")
 
 
-def run_one(store: str, sampler: str, workers: int, batches: int, seconds: float, group_shards: int) -> dict:
-    """One configuration, in this process: returns its figures."""
+def run_one(store: str, sampler: str, workers: int, batches: int, seconds: float, group_shards: int,
+            prefetch: int | None = None) -> dict:
+    """One configuration, in this process: returns its figures. `prefetch`: batches each worker may
+    have ready ahead (None: `wm_bench.data.worker_batches.PREFETCH_BATCHES`, the data module's)."""
     import numpy as np
     import torch
     from torch.utils.data import DataLoader, RandomSampler
@@ -64,11 +67,13 @@ def run_one(store: str, sampler: str, workers: int, batches: int, seconds: float
     from wm_bench.data.batch import collate_agents
     from wm_bench.data.dataset import AgentDataset, seed_worker
     from wm_bench.data.shuffle import ResumableLoader, TwoLevelBatchSampler
+    from wm_bench.data.worker_batches import PREFETCH_BATCHES
     from wm_bench.data.store import ScenarioStore
 
     torch.set_num_threads(1)
     if workers == 0 and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[-1]})
+    prefetch = PREFETCH_BATCHES if prefetch is None else int(prefetch)
     t0 = time.perf_counter()
     shards = group_shards + 1 if sampler == "two_level" else 64
     st = ScenarioStore(store, cache_shards=1 if sampler == "two_level" else 64)
@@ -76,7 +81,8 @@ def run_one(store: str, sampler: str, workers: int, batches: int, seconds: float
                       cache_shards=shards if sampler == "two_level" else None)
     t_index = time.perf_counter() - t0
     common = {"num_workers": workers, "collate_fn": collate_agents, "persistent_workers": workers > 0,
-              "worker_init_fn": seed_worker if workers > 0 else None}
+              "worker_init_fn": seed_worker if workers > 0 else None,
+              **({"prefetch_factor": prefetch} if workers > 0 else {})}
     if sampler == "two_level":
         loader = ResumableLoader(ds, batch_sampler=TwoLevelBatchSampler(ds.sample_shard, BATCH, seed=0,
                                                                         group_shards=group_shards,
@@ -108,6 +114,7 @@ def run_one(store: str, sampler: str, workers: int, batches: int, seconds: float
     peak["pss_at_end_total_mb"] = round(sum(_pss_mb(p) or 0 for p in [os.getpid(), *pids]), 1)
     del it
     return {"sampler": sampler, "workers": workers, "group_shards": group_shards if sampler == "two_level" else None,
+            "prefetch_batches": prefetch if workers else None,
             "samples_per_s": round(n / dt, 1), "samples_timed": n, "batches_timed": k, "seconds_timed": round(dt, 1),
             "index_s": round(t_index, 2), "index_file": str(ds.index_file) if ds.index_file else None,
             "samples": len(ds), "scenarios": len(ds.scenario_ids), "shards": len(st.shard_names()),

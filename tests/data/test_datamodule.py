@@ -10,6 +10,7 @@ import torch
 
 from wm_bench.data.batch import AgentBatch, SceneBatch
 from wm_bench.data.datamodule import ScenarioDataModule
+from wm_bench.data.worker_batches import PREFETCH_BATCHES
 from wm_bench.data.store import StoreWriter
 from wm_bench.data.synthetic import synthetic_scenarios, toy_lane_graph
 
@@ -47,10 +48,26 @@ def test_workers_are_persistent_and_scene_centric_loader(root):
     dm.setup("fit")
     loader = dm.train_dataloader()
     assert loader.persistent_workers and loader.num_workers == 1  # not iterated: workers stay unstarted
+    assert loader.prefetch_factor == PREFETCH_BATCHES == dm.prefetch_batches
+    # each worker's ring holds what it may have ahead plus the batch in hand and the one being copied
+    assert loader.collate_fn.ring_size == PREFETCH_BATCHES + 2
+    few = ScenarioDataModule(root, batch_size=4, num_workers=1, test_split=None, prefetch_batches=3)
+    few.setup("fit")
+    assert few.train_dataloader().prefetch_factor == 3
+    assert [b.track_ids for b in few.train_dataloader()] == [b.track_ids for b in dm_plain(root)]
+    with pytest.raises(ValueError, match="prefetch_batches"):
+        ScenarioDataModule(root, num_workers=1, prefetch_batches=0)
     b = next(iter(ScenarioDataModule(root, batch_size=4, centric="scene", test_split=None).train_dataloader()))
     assert isinstance(b, SceneBatch) and b.history.dim() == 4 and b.batch_size == 4
     with pytest.raises(ValueError, match="no test split"):
         dm.test_dataloader()
+
+
+def dm_plain(root):
+    """The same training loader without workers (its batches are the reference order)."""
+    dm = ScenarioDataModule(root, batch_size=4, test_split=None)
+    dm.setup("fit")
+    return dm.train_dataloader()
 
 
 def test_data_package_does_not_import_torch_or_lightning():

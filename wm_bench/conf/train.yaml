@@ -28,6 +28,7 @@ loader:
   shuffle_window: 16         # grouped: scenarios whose samples are shuffled together
   cache_size: 32             # grouped: scenarios kept extracted
   group_shards: 4            # two_level: shards mixed at any point of an epoch
+  prefetch_batches: 16       # with workers: batches each may have ready ahead (data/datamodule.py)
   pin_memory: false
 progress: tqdm               # tqdm | rich | none
 resume: false                # true: this run folder's last.ckpt, else the newest run of the model; or a path

@@ -27,7 +27,7 @@ from wm_bench.data.scene_batch import collate_scene_graphs
 from wm_bench.data.scene_dataset import SceneGraphDataset
 from wm_bench.data.shuffle import ResumableLoader, TwoLevelBatchSampler
 from wm_bench.data.store import ScenarioStore, read_manifest
-from wm_bench.data.worker_batches import BatchLoader
+from wm_bench.data.worker_batches import PREFETCH_BATCHES, BatchLoader
 
 
 CENTRIC = ("agent", "scene", "scene_graph")
@@ -54,6 +54,7 @@ class ScenarioDataModule(pl.LightningDataModule):
         group_shards: two_level only: shards whose samples are mixed at any point of an epoch (each
             worker then holds group_shards + 1 shards decoded and extracted).
         pin_memory: pin batches (for GPU training).
+        prefetch_batches: with workers, batches each worker may have ready ahead (`PREFETCH_BATCHES`).
         center: scene-centric only, "ego" or "focal".
         sample: further dataset keywords (radius, max_neighbors, max_lanes, observed_only, ...).
     """
@@ -62,7 +63,8 @@ class ScenarioDataModule(pl.LightningDataModule):
                  train_split: str | None = "train", val_split: str | None = "val", test_split: str | None = "test",
                  val_mode: str = "eval_focal", test_mode: str = "eval_focal", seed: int = 0,
                  shuffle_window: int = 16, cache_size: int = 32, pin_memory: bool = False, center: str = "ego",
-                 sample: dict[str, Any] | None = None, sampler: str = "auto", group_shards: int = 4) -> None:
+                 sample: dict[str, Any] | None = None, sampler: str = "auto", group_shards: int = 4,
+                 prefetch_batches: int = PREFETCH_BATCHES) -> None:
         super().__init__()
         if centric not in CENTRIC:
             raise ValueError(f"centric {centric!r} is not one of {CENTRIC}")
@@ -78,6 +80,9 @@ class ScenarioDataModule(pl.LightningDataModule):
         self.cache_size = max(cache_size, shuffle_window)
         self.sample = dict(sample or {})
         self._sampler, self.group_shards = sampler, int(group_shards)
+        if int(prefetch_batches) < 1:
+            raise ValueError(f"prefetch_batches must be at least 1, got {prefetch_batches}")
+        self.prefetch_batches = int(prefetch_batches)
         self.datasets: dict[str, AgentDataset | SceneDataset | SceneGraphDataset] = {}
         self._store: ScenarioStore | None = None
 
@@ -122,7 +127,8 @@ class ScenarioDataModule(pl.LightningDataModule):
         ds = self._dataset(stage)
         workers = self.num_workers
         common = {"num_workers": workers, "collate_fn": COLLATE[self.centric], "persistent_workers": workers > 0,
-                  "pin_memory": self.pin_memory, "worker_init_fn": seed_worker if workers > 0 else None}
+                  "pin_memory": self.pin_memory, "worker_init_fn": seed_worker if workers > 0 else None,
+                  **({"prefetch_factor": self.prefetch_batches} if workers > 0 else {})}
         if self.sampler == "two_level":
             world = getattr(self.trainer, "world_size", 1) if self._trainer_attached() else 1
             if world > 1:

@@ -29,6 +29,13 @@ from typing import Any
 import torch
 from torch.utils.data import DataLoader, get_worker_info
 
+# Batches each worker may have ready ahead of the one being consumed (DataLoader's prefetch_factor).
+# A worker stops for a while whenever it decodes its stream's next shard; the DataLoader takes
+# batches from its workers in turn, so with torch's 2 the other worker soon idles too. On the full
+# Alignment store, 2 workers gave 1.01-1.17x the samples/s of 0 workers with 2 and 1.28-1.74x with
+# 16 (1.51x of the medians; docs/benchmarks.md); each worker keeps prefetch + 2 shared buffers.
+PREFETCH_BATCHES = 16
+
 _ALIGN = 64  # every tensor starts on a 64-byte boundary of the buffer (any dtype's view is aligned)
 
 
