@@ -26,7 +26,8 @@ from wm_bench.data.maps.builtin import four_way
 from wm_bench.data.types import LaneKind
 from wm_bench.models.lanegcn import LaneGCN
 from wm_bench.models.lanegcn_net import (Att, LaneConv, LaneGCNNet, LossConfig, actor_features, count_parameters,
-                                         lanegcn_loss, parameter_split, scene_radius_pairs, stacked_edges)
+                                         lanegcn_loss, needed_rows, parameter_split, scene_radius_pairs,
+                                         stacked_edges)
 from wm_bench.models.protocol import Predictor
 from wm_bench.models.registry import build_predictor
 
@@ -136,6 +137,45 @@ def test_fused_lane_conv_equals_the_official_formula(nodes):
     torch.testing.assert_close(conv(x, stacked_edges(lanes)), ref, rtol=1e-5, atol=1e-5)
     with torch.no_grad():  # the inference path: one sparse product per layer
         torch.testing.assert_close(conv(x, stacked_edges(lanes, sparse=True)), ref, rtol=1e-5, atol=1e-5)
+
+
+def test_lane_conv_on_kept_rows_equals_the_full_layers(nodes):
+    torch.manual_seed(0)
+    conv = LaneConv(16, 6, 3).eval()
+    lanes = collate_lane_nodes([crop_lane_nodes(nodes, np.zeros(2), 60.0), crop_lane_nodes(nodes, np.ones(2), 30.0)])
+    N = lanes.ctrs.shape[0]
+    x = torch.randn(N, 16)
+    edges = stacked_edges(lanes, sparse=True)
+    with torch.no_grad():
+        full = conv(x, edges)
+        for keep in (torch.tensor([0]), torch.arange(0, N, 37), torch.arange(N)):
+            plan = needed_rows(edges, keep, 3)
+            if keep.numel() < 3:  # a few rows: the last layers run on subsets, the last on `keep` itself
+                assert plan[-1] is not None and torch.equal(plan[-1], keep) and plan[-2].numel() < N
+            torch.testing.assert_close(conv(x, edges, keep), full[keep], rtol=1e-5, atol=1e-5)
+        keep = torch.tensor([0, 5])  # without the CSR edges every row is computed, `keep`'s returned
+        torch.testing.assert_close(conv(x, stacked_edges(lanes), keep), full[keep], rtol=1e-5, atol=1e-5)
+
+
+def test_inference_path_equals_the_training_path(nodes):
+    """Under no_grad on the CPU the network prunes M2M to the rows M2A reads and caches its stacked
+    weights; with autograd it runs every row. Same outputs, also after the weights change."""
+    torch.manual_seed(0)
+    net = LaneGCNNet(n_actor=32, n_map=32)
+    feats, ctrs, which, lanes, _ = batch([scene(nodes, 7, 1), scene(nodes, 4, 2, radius=60.0)])
+    for step in range(2):
+        with torch.no_grad():
+            fast = net(feats, ctrs, which, lanes)
+        slow = net(feats, ctrs, which, lanes)
+        torch.testing.assert_close(fast.reg, slow.reg.detach(), rtol=1e-4, atol=1e-4)
+        torch.testing.assert_close(fast.cls, slow.cls.detach(), rtol=1e-4, atol=1e-4)
+        with torch.no_grad():  # an in-place update, as an optimiser step makes: the cached stacks follow it
+            for p in net.m2m.parameters():
+                p.add_(0.05 * torch.randn_like(p))
+    far = ctrs + 1000.0  # no actor near a lane node: M2A has no pairs, M2M no row to compute
+    with torch.no_grad():
+        fast = net(feats, far, which, lanes)
+    torch.testing.assert_close(fast.reg, net(feats, far, which, lanes).reg.detach(), rtol=1e-4, atol=1e-4)
 
 
 def test_fused_att_equals_the_official_formula():

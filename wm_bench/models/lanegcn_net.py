@@ -35,7 +35,11 @@ Where this departs from the official code, on purpose:
   layer applies its 15 weight matrices as one matmul and aggregates all edge sets at once (one
   gather + one index_add_; at inference on the CPU one sparse CSR product); `Att` applies the query
   / context parts of its first message layer per node, then gathers (the layers are per row, so
-  this equals applying them per pair); GroupNorm(1) on [N, C] rows runs as the LayerNorm it equals.
+  this equals applying them per pair), and only to the nodes that have pairs; GroupNorm(1) on
+  [N, C] rows runs as the LayerNorm it equals;
+- at inference on the CPU, M2M computes only the node rows M2A reads, and the rows they depend on
+  (`LaneConv`'s `keep`: its last layer runs on about a third of the crop's nodes): the actors'
+  outputs are the same, the other nodes' M2M features are never formed.
 
 A = actors, T = history steps, S = scenes, N = lane nodes, P = pairs, K = modes, F = future steps.
 """
@@ -231,7 +235,14 @@ class ActorNet(nn.Module):
 class LaneConv(nn.Module):
     """`layers` residual LaneConv layers (MapNet's fusion and M2M): per layer
     temp = W_ctr x + sum over edge sets e of index_add(u_e, W_e x[v_e]); x = relu(x_res +
-    GN-Linear(relu(GN(temp)))). Parameter names follow the official ``fuse`` dict."""
+    GN-Linear(relu(GN(temp)))). Parameter names follow the official ``fuse`` dict.
+
+    With `keep` (sorted node indices) only the rows of `keep` are returned; with CSR edges of the
+    rows' dtype (inference on the CPU) each layer then computes only the rows its successors read: walking back from `keep`,
+    a layer's rows are the next layer's plus their edges' sending nodes (`needed_rows`). A layer
+    with few enough rows aggregates first and transforms after (the layer's 15 matrices applied to
+    [rows, 15 C] sums instead of to all N nodes), the same sum regrouped.
+    """
 
     def __init__(self, n: int = 128, num_scales: int = 6, layers: int = 4) -> None:
         super().__init__()
@@ -242,25 +253,106 @@ class LaneConv(nn.Module):
         fuse["norm"] = nn.ModuleList(_gn(n) for _ in range(layers))
         fuse["ctr2"] = nn.ModuleList(Linear(n, n, act=False) for _ in range(layers))
         self.fuse = nn.ModuleDict(fuse)
+        self._stacks: dict[tuple[int, bool], tuple[list[Tensor], list[int], Tensor]] = {}
 
-    def forward(self, x: Tensor, edges: LaneEdges) -> Tensor:
+    def stacked_weight(self, i: int, rows_first: bool = False) -> Tensor:
+        """Layer i's matrices stacked: [(1 + sets) C_out, C_in] (`x @ w.t()` gives every block), or with
+        `rows_first` [(1 + sets) C_in, C_out] (``z @ w`` for z [M, (1 + sets) C_in] of per-set sums).
+        Without autograd the stack is kept until a weight is replaced or updated in place."""
+        ws = [self.fuse[key][i].weight for key in self.keys]
+        if torch.is_grad_enabled():
+            return torch.cat([w.t() for w in ws]) if rows_first else torch.cat(ws)
+        hit = self._stacks.get((i, rows_first))
+        versions = [w._version for w in ws]
+        if hit is not None and hit[1] == versions and all(a is b for a, b in zip(hit[0], ws)):
+            return hit[2]
+        stack = torch.cat([w.t() for w in ws]) if rows_first else torch.cat(ws)
+        self._stacks[(i, rows_first)] = (ws, versions, stack)
+        return stack
+
+    def forward(self, x: Tensor, edges: LaneEdges, keep: Tensor | None = None) -> Tensor:
+        """x [N, C] -> [N, C], or [len(keep), C] for the rows of `keep` (class doc)."""
         if edges.num_sets != len(self.keys) - 1:
             raise ValueError(f"LaneConv built for {self.num_scales} scales got {edges.num_sets - 2} scales of edges")
         N, C = x.shape
+        layers = len(self.fuse["norm"])
         csr = edges.matrix
-        res = x
-        for i in range(len(self.fuse["norm"])):
-            w = torch.cat([self.fuse[key][i].weight for key in self.keys])  # [(1 + sets) * C, C]
-            y = x @ w.t()  # [N, (1 + sets) * C]: block 0 is W_ctr x, block 1 + s is set s's W_s x
-            rows = y.view(N * len(self.keys), C)
-            if csr is not None and csr.dtype == rows.dtype:  # not under autocast (bfloat16 rows)
-                temp = y[:, :C] + csr @ rows
-            else:
-                temp = y[:, :C] + rows.new_zeros((N, C)).index_add_(0, edges.u, rows[edges.src])
+        fast = csr is not None and csr.dtype == x.dtype  # not under autocast (bfloat16 rows)
+        # Subsets need the CSR edges of the rows' dtype (not built for autograd, nor under autocast).
+        plan = needed_rows(edges, keep, layers) if keep is not None and fast else [None] * layers
+        rows_in: Tensor | None = None  # the node of each row of x (None: all N in order)
+        for i in range(layers):
+            rows = plan[i]
+            if rows is None:  # every node: transform, then aggregate
+                y = x @ self.stacked_weight(i).t()  # [N, (1 + sets) C]: block 0 W_ctr x, block 1 + s W_s x
+                flat = y.view(N * len(self.keys), C)
+                if fast:
+                    temp = y[:, :C] + csr @ flat
+                else:
+                    temp = y[:, :C] + flat.new_zeros((N, C)).index_add_(0, edges.u, flat[edges.src])
+                res = x
+            else:  # the rows the next layers read: aggregate, then transform
+                gather, local = _row_sums(edges, rows, rows_in, N, x.dtype)
+                temp = (gather @ x).view(rows.shape[0], len(self.keys) * C) @ self.stacked_weight(i, True)
+                res = x[local]
             x = F.relu(self.fuse["norm"][i](temp))
             x = F.relu(self.fuse["ctr2"][i](x) + res)
-            res = x
+            rows_in = rows
+        if keep is not None and rows_in is None:
+            x = x[keep]
         return x
+
+
+# A layer runs on a subset of rows only where it has at most this share of the graph's: building
+# the subset's sums costs about what a full layer's products of that many rows do (measured on the
+# bench scene: 245 of 800 rows 2.1 ms against 5.2 for all, 714 rows 5.3 ms).
+SUBSET_SHARE = 0.5
+
+
+def needed_rows(edges: LaneEdges, keep: Tensor, layers: int) -> list[Tensor | None]:
+    """For each of `layers` LaneConv layers, the sorted nodes whose output a later layer (or `keep`
+    after the last) reads; None where those are more than `SUBSET_SHARE` of the nodes (and so for
+    every layer before: each reads a superset of the next one's rows)."""
+    N, width = edges.num_nodes, edges.num_sets + 1
+    v = torch.div(edges.src, width, rounding_mode="floor")
+    need = torch.zeros(N, dtype=torch.bool, device=keep.device)
+    need[keep] = True
+    plan: list[Tensor | None] = [None] * layers
+    for i in range(layers - 1, -1, -1):
+        if int(need.sum()) > N * SUBSET_SHARE:
+            break
+        plan[i] = torch.nonzero(need).flatten()
+        if i:
+            need = need.clone()
+            need[v[need[edges.u]]] = True
+    return plan
+
+
+def _row_sums(edges: LaneEdges, rows: Tensor, rows_in: Tensor | None, N: int, dtype: torch.dtype
+              ) -> tuple[Tensor, Tensor]:
+    """The CSR matrix [M (1 + sets), R] that sums, for each of the M `rows` and each block (0: the
+    node itself, 1 + s: its senders in set s), the rows of x [R, C] (R: `rows_in`, or all N nodes),
+    and the row of x of each of `rows`."""
+    width = edges.num_sets + 1
+    dev = rows.device
+    where = torch.full((N,), -1, dtype=torch.int64, device=dev)  # node -> row of the output
+    where[rows] = torch.arange(rows.shape[0], device=dev)
+    in_x = torch.arange(N, device=dev) if rows_in is None else torch.full((N,), -1, dtype=torch.int64, device=dev)
+    if rows_in is not None:
+        in_x[rows_in] = torch.arange(rows_in.shape[0], device=dev)
+    sel = where[edges.u] >= 0
+    src = edges.src[sel]
+    r = torch.cat([where[rows] * width, where[edges.u[sel]] * width + src % width])
+    c = torch.cat([in_x[rows], in_x[torch.div(src, width, rounding_mode="floor")]])
+    order = torch.argsort(r * N + c)
+    crow = torch.zeros(rows.shape[0] * width + 1, dtype=torch.int64, device=dev)
+    crow[1:] = torch.cumsum(torch.bincount(r, minlength=rows.shape[0] * width), 0)
+    vals = torch.ones(r.shape[0], dtype=dtype, device=dev)
+    n_in = N if rows_in is None else int(rows_in.shape[0])
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
+        gather = torch.sparse_csr_tensor(crow, c[order], vals, (rows.shape[0] * width, n_in), check_invariants=False)
+    return gather, in_x[rows]
 
 
 class MapNet(nn.Module):
@@ -300,8 +392,11 @@ class Att(nn.Module):
             first, out_lin = self.ctx[0], self.ctx[1]
             w = first.linear.weight  # [n_agt, 3 n_ctx]: columns (dist, query, ctx)
             d = self.dist(agt_ctrs[hi] - ctx_ctrs[wi])
-            h = (d @ w[:, :n_ctx].t() + (self.query(agts) @ w[:, n_ctx:2 * n_ctx].t())[hi]
-                 + (ctx @ w[:, 2 * n_ctx:].t())[wi])
+            # The query and context parts only for the targets and contexts that have pairs.
+            qi, q_at = torch.unique(hi, return_inverse=True)
+            ci, c_at = torch.unique(wi, return_inverse=True)
+            h = (d @ w[:, :n_ctx].t() + (self.query(agts[qi]) @ w[:, n_ctx:2 * n_ctx].t())[q_at]
+                 + (ctx[ci] @ w[:, 2 * n_ctx:].t())[c_at])
             msg = out_lin(F.relu(first.norm(h)))
             out = out.index_add(0, hi, msg)
         out = F.relu(self.norm(out))
@@ -410,9 +505,13 @@ class LaneGCNNet(nn.Module):
         nodes = self.a2m_meta(torch.cat([nodes, meta], 1))
         for att in self.a2m:
             nodes = att(nodes, ctrs, x, actor_ctrs, ni, ai)
-        nodes = self.m2m(nodes, edges)
+        if sparse:  # M2A reads only the nodes near actors: M2M computes what they depend on
+            keep, m2a_n = torch.unique(m2a_n, return_inverse=True)
+            nodes, node_ctrs = self.m2m(nodes, edges, keep), ctrs[keep]
+        else:
+            nodes, node_ctrs = self.m2m(nodes, edges), ctrs
         for att in self.m2a:
-            x = att(x, actor_ctrs, nodes, ctrs, m2a_a, m2a_n)
+            x = att(x, actor_ctrs, nodes, node_ctrs, m2a_a, m2a_n)
         for att in self.a2a:
             x = att(x, actor_ctrs, x, actor_ctrs, aa_i, aa_j)
         return LaneGCNOutput(*self.pred_net(x, actor_ctrs))
