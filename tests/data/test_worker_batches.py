@@ -13,7 +13,7 @@ from wm_bench.data.batch import AgentBatch, collate_agents
 from wm_bench.data.dataset import AgentDataset, seed_worker
 from wm_bench.data.shuffle import ResumableLoader, TwoLevelBatchSampler
 from wm_bench.data.store import ScenarioStore
-from wm_bench.data.worker_batches import RING_SPARE, BatchLoader, PackingCollate, _Ring, pack, unpack
+from wm_bench.data.worker_batches import BatchLoader, PackingCollate, _Ring, pack, unpack
 
 
 def _equal(a, b) -> None:
@@ -38,43 +38,17 @@ def test_pack_and_unpack_give_back_the_batch_as_its_own_tensors(store):
     batch = collate_agents(ds.__getitems__(list(range(12))))
     ring = _Ring(2)
     packed = pack(batch, ring)
-    assert packed.buffer is not None and packed.buffer.is_shared() and packed.released is not None
-    back = unpack(packed, packed.buffer)  # without release counts: a copy the caller owns
+    assert packed.buffer is not None and packed.buffer.is_shared()
+    back = unpack(packed, packed.buffer)
     _equal(back, batch)
     assert isinstance(back, AgentBatch) and back.batch_size == 12
+    # the copy owns its memory: the worker refilling the slot does not touch it
     packed.buffer.zero_()
     _equal(back, batch)
-
-
-def test_a_slot_is_refilled_only_when_all_its_batches_are_released(store):
-    ds = AgentDataset(ScenarioStore(store), "train")
-    batch = collate_agents(ds.__getitems__(list(range(12))))
-    ring = _Ring(2)
-    counts = ring.released.numpy()  # what the main process receives with the ring's first batch
-    first = pack(batch, ring)
-    view = unpack(first, first.buffer, counts)  # views of the shared buffer, no copy
-    _equal(view, batch)
-    assert view.history.data_ptr() >= first.buffer.data_ptr()
-    assert first.buffer.data_ptr() <= view.history.data_ptr() < first.buffer.data_ptr() + first.nbytes
-    second = pack(batch, ring)
-    assert second.slot == 1 and second.buffer is not None and second.released is None  # first use of slot 1
-    del second
-    # slot 0 comes round while its batch is still held (here only a slice of it): a new buffer
-    piece = view.history[3:5]
-    expect = piece.clone()
-    del view
-    assert counts[0] == 0
-    third = pack(dataclasses.replace(batch, history=torch.zeros_like(batch.history)), ring)
-    assert third.slot == 0 and third.buffer is not None and third.buffer.data_ptr() != first.buffer.data_ptr()
-    assert torch.equal(piece, expect)  # the held slice was not overwritten
-    del piece  # its last view gone: slot 0's first batch is released
-    assert counts[0] == 1
-    back = unpack(third, third.buffer, counts)
-    del back
-    assert counts[0] == 2
-    pack(batch, ring)  # slot 1: its batch was never unpacked, so never released: a new buffer again
-    fourth = pack(batch, ring)
-    assert fourth.slot == 0 and fourth.buffer is None  # every batch of slot 0 released: refilled in place
+    again = pack(batch, ring)
+    assert again.slot == 1 and again.buffer is not None  # second slot, first use
+    third = pack(batch, ring)
+    assert third.slot == 0 and third.buffer is None  # a slot the main process already holds
 
 
 def test_nested_and_odd_fields_survive():
@@ -118,36 +92,10 @@ def test_workers_give_the_batches_the_main_process_gives(store, workers):
         assert len(got) == len(alone) > 3 * (1 + 2) * workers
         for a, b in zip(alone, got):
             _equal(a, b)
+            assert not b.history.is_shared()
     # batches held by the caller are never overwritten by later ones
     held = list(through)
     for a, b in zip(alone, held):
-        _equal(a, b)
-
-
-def test_released_batches_reuse_the_ring_and_held_ones_do_not(store):
-    ds = AgentDataset(ScenarioStore(store, cache_shards=3), "train", cache_shards=3)
-    sampler = TwoLevelBatchSampler(ds.sample_shard, 3, seed=2, group_shards=2, streams=1)
-    loader = ResumableLoader(ds, batch_sampler=sampler, collate_fn=collate_agents, num_workers=1,
-                             persistent_workers=True, worker_init_fn=seed_worker, prefetch_factor=1)
-    ring = loader.collate_fn.ring_size
-    assert ring == 1 + RING_SPARE
-
-    def buffers_seen(keep: bool) -> tuple[int, list]:
-        seen, kept = set(), []
-        for b in loader:
-            seen.update(t.data_ptr() for t in loader._buffers.values())
-            if keep:
-                kept.append(b)
-        return len(seen), kept
-
-    n = len(list(sampler))
-    assert n > 3 * ring
-    dropped, _ = buffers_seen(keep=False)
-    assert dropped <= ring  # each batch let go of at once: the ring's buffers, reused
-    grown, kept = buffers_seen(keep=True)
-    assert grown > ring  # every batch kept: the worker had to give slots new buffers
-    alone = list(ResumableLoader(ds, batch_sampler=sampler, collate_fn=collate_agents))
-    for a, b in zip(alone, kept):
         _equal(a, b)
 
 

@@ -7,16 +7,13 @@ this machine that made one worker deliver 2,540 samples/s where the main process
 time). Most of the cost is the fresh segments: creating them and faulting in their pages.
 
 So a worker copies all of a batch's CPU tensors into one buffer of a small ring of shared buffers
-that it keeps (`pack`). A buffer crosses (as a file descriptor) only the first time its slot is
-used; later batches name the slot, and the main process keeps the buffers it was sent. The main
-process hands the batch out as views of that buffer (`unpack`), without a copy: the views share one
-storage whose last reference, whenever the caller lets go of the batch and of every slice of it,
-counts the slot as released in a small shared array of the ring. A worker refills a slot only when
-every batch it put there has been released, and otherwise gives that slot a new buffer, so a batch
-a caller keeps is never overwritten. A DataLoader keeps at most `prefetch_factor` batches per
-worker dispatched beyond the one it is returning, so a ring of `prefetch_factor` + 4 buffers is
-reused in turn while the caller holds a batch or two at a time (Lightning holds one ahead).
-Copying each batch out instead took a sixth of the main process's time with two workers.
+that it keeps (`pack`), and the main process copies the batch out into an ordinary tensor as soon
+as it arrives (`unpack`, one copy of the region), before anything else can hold it. The ring is
+long enough for that: a DataLoader keeps at most `prefetch_factor` batches per worker dispatched
+beyond the one it is returning, dealing indices round-robin, so a worker's ring of
+`prefetch_factor + 2` buffers never overwrites a batch the main process has not copied yet. A
+buffer crosses (as a file descriptor) only the first time its slot is used; later batches name
+the slot, and the main process keeps the buffers it was sent.
 `BatchLoader` does all this when it has workers and is not pinning memory (pinned batches go
 torch's way).
 """
@@ -29,7 +26,6 @@ from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from typing import Any
 
-import numpy as np
 import torch
 from torch.utils.data import DataLoader, get_worker_info
 
@@ -37,9 +33,8 @@ from torch.utils.data import DataLoader, get_worker_info
 # A worker stops for a while whenever it decodes its stream's next shard; the DataLoader takes
 # batches from its workers in turn, so with torch's 2 the other worker soon idles too. On the full
 # Alignment store, 2 workers gave 1.01-1.17x the samples/s of 0 workers with 2 and 1.28-1.74x with
-# 16 (1.51x of the medians; docs/benchmarks.md); each worker keeps prefetch + 4 shared buffers.
+# 16 (1.51x of the medians; docs/benchmarks.md); each worker keeps prefetch + 2 shared buffers.
 PREFETCH_BATCHES = 16
-RING_SPARE = 4  # buffers of a ring beyond prefetch_factor (module doc)
 
 _ALIGN = 64  # every tensor starts on a 64-byte boundary of the buffer (any dtype's view is aligned)
 
@@ -70,7 +65,6 @@ class Packed:
     slot: int
     nbytes: int
     buffer: torch.Tensor | None
-    released: torch.Tensor | None = None  # the ring's release counts, with its first batch only
 
 
 _ATOMS = (str, int, float, bool, type(None))
@@ -116,19 +110,15 @@ def pack(batch: Any, ring: _Ring) -> Packed:
     slot, buffer, fresh = ring.next(end)
     for t, where in slots:
         _view(buffer, where).copy_(t)
-    first = ring.count == 1
-    return Packed(structure, ring.token, slot, end, buffer if fresh else None, ring.released if first else None)
+    return Packed(structure, ring.token, slot, end, buffer if fresh else None)
 
 
 class _Ring:
-    """A worker's shared buffers, used in turn. A slot whose batches are not all released yet, or
-    whose buffer is too small, gets a new buffer (a quarter larger than the batch)."""
+    """A worker's shared buffers, used in turn; one is replaced by a quarter larger when a batch
+    needs more."""
 
     def __init__(self, size: int) -> None:
         self.buffers: list[torch.Tensor | None] = [None] * size
-        self.issued = [0] * size  # batches put in each slot
-        self.released = torch.zeros(size, dtype=torch.int64).share_memory_()  # bumped by the main process
-        self._released = self.released.numpy()
         self.count = 0
         self.token = uuid.uuid4().hex  # tells a restarted worker's ring from its predecessor's
 
@@ -137,25 +127,11 @@ class _Ring:
         k = self.count % len(self.buffers)
         self.count += 1
         buf, fresh = self.buffers[k], False
-        held = int(self._released[k]) < self.issued[k]
-        if buf is None or held or buf.numel() < nbytes:
+        if buf is None or buf.numel() < nbytes:
             size = max(nbytes + nbytes // 4, 1)
             buf = self.buffers[k] = torch.empty(0, dtype=torch.uint8).set_(torch.UntypedStorage._new_shared(size))
             fresh = True
-        self.issued[k] += 1
         return k, buf, fresh
-
-
-class _Held(np.ndarray):
-    """The main process's numpy view of a batch's region of a ring buffer: the storage of every
-    tensor of the batch holds it, so it is deleted with the last of them, and then counts its slot
-    as released."""
-
-    def __del__(self) -> None:
-        release = getattr(self, "_release", None)
-        if release is not None:
-            counts, slot = release
-            counts[slot] += 1
 
 
 def _view(buffer: torch.Tensor, where: _Tensor) -> torch.Tensor:
@@ -185,18 +161,11 @@ def _rebuild(obj: Any, tensor: Callable[[_Tensor], torch.Tensor]) -> Any:
     return obj
 
 
-def unpack(packed: Packed, buffer: torch.Tensor, released: np.ndarray | None = None) -> Any:
-    """The batch `pack` was given, its tensors views of `buffer`'s region, which the worker leaves
-    alone until they are all gone and `released` (the ring's counts) says so (module doc). Without
-    `released`: a copy of the region, owned by the caller."""
-    region = buffer[: packed.nbytes]
-    if released is None:
-        base = region.clone()
-    else:
-        held = region.numpy().view(_Held)
-        held._release = (released, packed.slot)
-        base = torch.from_numpy(held)
-    return _rebuild(packed.structure, lambda w: _view(base, w))
+def unpack(packed: Packed, buffer: torch.Tensor) -> Any:
+    """The batch `pack` was given, copied out of its shared buffer (which the worker will reuse):
+    one copy of the whole region, the tensors views of that copy."""
+    copy = buffer[: packed.nbytes].clone()
+    return _rebuild(packed.structure, lambda w: _view(copy, w))
 
 
 class PackingCollate:
@@ -226,12 +195,10 @@ class BatchLoader(DataLoader):
         super().__init__(*args, **kwargs)
         self._packing = self.num_workers > 0 and not self.pin_memory and not isinstance(self.collate_fn, PackingCollate)
         if self._packing:
-            self.collate_fn = PackingCollate(self.collate_fn, ring=int(self.prefetch_factor) + RING_SPARE)
-        # The workers' ring buffers by (ring, slot), and each ring's release counts; rings of
-        # workers that were replaced age out.
+            self.collate_fn = PackingCollate(self.collate_fn, ring=int(self.prefetch_factor) + 2)
+        # The workers' ring buffers by (ring, slot); rings of workers that were replaced age out.
         self._buffers: OrderedDict[tuple[str, int], torch.Tensor] = OrderedDict()
-        self._released: OrderedDict[str, np.ndarray] = OrderedDict()
-        self._keep = 2 * (int(self.prefetch_factor or 0) + RING_SPARE) * max(self.num_workers, 1)
+        self._keep = 2 * (int(self.prefetch_factor or 0) + 2) * max(self.num_workers, 1)
 
     def __iter__(self) -> Iterator[Any]:
         for batch in super().__iter__():
@@ -241,10 +208,6 @@ class BatchLoader(DataLoader):
                     self._buffers[key] = batch.buffer
                     while len(self._buffers) > self._keep:
                         self._buffers.popitem(last=False)
-                if batch.released is not None:
-                    self._released[batch.ring] = batch.released.numpy()
-                    while len(self._released) > 2 * max(self.num_workers, 1):
-                        self._released.popitem(last=False)
                 self._buffers.move_to_end(key)
-                batch = unpack(batch, self._buffers[key], self._released[batch.ring])
+                batch = unpack(batch, self._buffers[key])
             yield batch
