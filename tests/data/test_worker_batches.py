@@ -107,3 +107,25 @@ def test_pinned_loaders_and_plain_ones_are_left_to_torch(store):
     plain = BatchLoader(ds, batch_size=4, collate_fn=collate_agents, num_workers=1)
     first = next(iter(plain))
     np.testing.assert_array_equal(first.history.numpy(), collate_agents(ds.__getitems__([0, 1, 2, 3])).history.numpy())
+
+
+@pytest.mark.parametrize("workers", [1, 3])
+def test_a_loop_stopped_early_leaves_the_next_epochs_whole(store, workers):
+    """Persistent workers: the batches in flight when a loop stops early are dropped by torch when
+    the next epoch starts; the buffers they brought must still be known (it was a KeyError)."""
+    ds = AgentDataset(ScenarioStore(store, cache_shards=3), "train", cache_shards=3)
+
+    def loader(n: int) -> ResumableLoader:
+        sampler = TwoLevelBatchSampler(ds.sample_shard, 3, seed=2, group_shards=2, streams=max(1, n))
+        return ResumableLoader(ds, batch_sampler=sampler, collate_fn=collate_agents, num_workers=n,
+                               persistent_workers=n > 0, worker_init_fn=seed_worker if n else None)
+
+    alone = list(loader(0)) if workers == 1 else None
+    through = loader(workers)
+    next(iter(through))  # a sanity check of one batch
+    for epoch in range(2):
+        got = list(through)
+        assert len(got) == len(through.batch_sampler)
+        if alone is not None:
+            for a, b in zip(alone, got):
+                _equal(a, b)

@@ -28,6 +28,7 @@ from typing import Any
 
 import torch
 from torch.utils.data import DataLoader, get_worker_info
+from torch.utils.data.dataloader import _MultiProcessingDataLoaderIter
 
 # Batches each worker may have ready ahead of the one being consumed (DataLoader's prefetch_factor).
 # A worker stops for a while whenever it decodes its stream's next shard; the DataLoader takes
@@ -200,14 +201,39 @@ class BatchLoader(DataLoader):
         self._buffers: OrderedDict[tuple[str, int], torch.Tensor] = OrderedDict()
         self._keep = 2 * (int(self.prefetch_factor or 0) + 2) * max(self.num_workers, 1)
 
+    def _get_iterator(self) -> Any:
+        return _ReceivingIter(self) if self._packing else super()._get_iterator()
+
+    def _receive(self, packed: Packed) -> None:
+        """Keep the buffer a batch brings, as it arrives: also for batches torch then drops."""
+        if packed.buffer is not None:
+            self._buffers[(packed.ring, packed.slot)] = packed.buffer
+            while len(self._buffers) > self._keep:
+                self._buffers.popitem(last=False)
+
     def __iter__(self) -> Iterator[Any]:
         for batch in super().__iter__():
             if isinstance(batch, Packed):
                 key = (batch.ring, batch.slot)
-                if batch.buffer is not None:
-                    self._buffers[key] = batch.buffer
-                    while len(self._buffers) > self._keep:
-                        self._buffers.popitem(last=False)
                 self._buffers.move_to_end(key)
                 batch = unpack(batch, self._buffers[key])
             yield batch
+
+
+class _ReceivingIter(_MultiProcessingDataLoaderIter):
+    """torch's multi-process iterator, showing the loader every batch when it arrives. A persistent
+    worker's batches still in flight when a new epoch's iterator starts (a loop stopped early:
+    Lightning's sanity check, `limit_*_batches`) are fetched and dropped inside torch's `_reset`;
+    the first batch of a slot brings its buffer, and later batches of that slot only name it, so
+    the buffer must be kept even from a dropped batch. `_get_data` is where every batch arrives
+    (torch internals, checked by tests/data/test_worker_batches.py)."""
+
+    def __init__(self, loader: BatchLoader) -> None:
+        self._receiving = loader
+        super().__init__(loader)
+
+    def _get_data(self) -> Any:
+        idx, data = super()._get_data()
+        if isinstance(data, Packed):
+            self._receiving._receive(data)
+        return idx, data
