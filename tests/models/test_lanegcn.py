@@ -155,11 +155,13 @@ def test_lane_conv_on_kept_rows_equals_the_full_layers(nodes):
             torch.testing.assert_close(conv(x, edges, keep), full[keep], rtol=1e-5, atol=1e-5)
         keep = torch.tensor([0, 5])  # without the CSR edges every row is computed, `keep`'s returned
         torch.testing.assert_close(conv(x, stacked_edges(lanes), keep), full[keep], rtol=1e-5, atol=1e-5)
+        with pytest.raises(ValueError, match="sorted"):
+            conv(x, edges, torch.tensor([5, 0]))
 
 
 def test_inference_path_equals_the_training_path(nodes):
-    """Under no_grad on the CPU the network prunes M2M to the rows M2A reads and caches its stacked
-    weights; with autograd it runs every row. Same outputs, also after the weights change."""
+    """Under no_grad on the CPU the network prunes M2M to the rows M2A reads and `Att` to the rows
+    with pairs; with autograd it runs every row. Same outputs, also after the weights change."""
     torch.manual_seed(0)
     net = LaneGCNNet(n_actor=32, n_map=32)
     feats, ctrs, which, lanes, _ = batch([scene(nodes, 7, 1), scene(nodes, 4, 2, radius=60.0)])

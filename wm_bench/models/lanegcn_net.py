@@ -35,8 +35,8 @@ Where this departs from the official code, on purpose:
   layer applies its 15 weight matrices as one matmul and aggregates all edge sets at once (one
   gather + one index_add_; at inference on the CPU one sparse CSR product); `Att` applies the query
   / context parts of its first message layer per node, then gathers (the layers are per row, so
-  this equals applying them per pair), and only to the nodes that have pairs; GroupNorm(1) on
-  [N, C] rows runs as the LayerNorm it equals;
+  this equals applying them per pair), at inference on the CPU only to the rows that have pairs;
+  GroupNorm(1) on [N, C] rows runs as the LayerNorm it equals;
 - at inference on the CPU, M2M computes only the node rows M2A reads, and the rows they depend on
   (`LaneConv`'s `keep`: its last layer runs on about a third of the crop's nodes): the actors'
   outputs are the same, the other nodes' M2M features are never formed.
@@ -253,22 +253,12 @@ class LaneConv(nn.Module):
         fuse["norm"] = nn.ModuleList(_gn(n) for _ in range(layers))
         fuse["ctr2"] = nn.ModuleList(Linear(n, n, act=False) for _ in range(layers))
         self.fuse = nn.ModuleDict(fuse)
-        self._stacks: dict[tuple[int, bool], tuple[list[Tensor], list[int], Tensor]] = {}
 
     def stacked_weight(self, i: int, rows_first: bool = False) -> Tensor:
         """Layer i's matrices stacked: [(1 + sets) C_out, C_in] (`x @ w.t()` gives every block), or with
-        `rows_first` [(1 + sets) C_in, C_out] (``z @ w`` for z [M, (1 + sets) C_in] of per-set sums).
-        Without autograd the stack is kept until a weight is replaced or updated in place."""
+        `rows_first` [(1 + sets) C_in, C_out] (``z @ w`` for z [M, (1 + sets) C_in] of per-set sums)."""
         ws = [self.fuse[key][i].weight for key in self.keys]
-        if torch.is_grad_enabled():
-            return torch.cat([w.t() for w in ws]) if rows_first else torch.cat(ws)
-        hit = self._stacks.get((i, rows_first))
-        versions = [w._version for w in ws]
-        if hit is not None and hit[1] == versions and all(a is b for a, b in zip(hit[0], ws)):
-            return hit[2]
-        stack = torch.cat([w.t() for w in ws]) if rows_first else torch.cat(ws)
-        self._stacks[(i, rows_first)] = (ws, versions, stack)
-        return stack
+        return torch.cat([w.t() for w in ws]) if rows_first else torch.cat(ws)
 
     def forward(self, x: Tensor, edges: LaneEdges, keep: Tensor | None = None) -> Tensor:
         """x [N, C] -> [N, C], or [len(keep), C] for the rows of `keep` (class doc)."""
@@ -277,16 +267,19 @@ class LaneConv(nn.Module):
         N, C = x.shape
         layers = len(self.fuse["norm"])
         csr = edges.matrix
-        fast = csr is not None and csr.dtype == x.dtype  # not under autocast (bfloat16 rows)
+        if keep is not None and keep.numel() > 1 and bool((keep[1:] <= keep[:-1]).any()):
+            raise ValueError("LaneConv: keep must be sorted node indices without repeats")
         # Subsets need the CSR edges of the rows' dtype (not built for autograd, nor under autocast).
-        plan = needed_rows(edges, keep, layers) if keep is not None and fast else [None] * layers
+        subsets = (keep is not None and csr is not None and csr.dtype == x.dtype
+                   and not torch.is_autocast_enabled(x.device.type))
+        plan = needed_rows(edges, keep, layers) if subsets else [None] * layers
         rows_in: Tensor | None = None  # the node of each row of x (None: all N in order)
         for i in range(layers):
             rows = plan[i]
             if rows is None:  # every node: transform, then aggregate
                 y = x @ self.stacked_weight(i).t()  # [N, (1 + sets) C]: block 0 W_ctr x, block 1 + s W_s x
                 flat = y.view(N * len(self.keys), C)
-                if fast:
+                if csr is not None and csr.dtype == flat.dtype:  # not under autocast (bfloat16 rows)
                     temp = y[:, :C] + csr @ flat
                 else:
                     temp = y[:, :C] + flat.new_zeros((N, C)).index_add_(0, edges.u, flat[edges.src])
@@ -392,11 +385,15 @@ class Att(nn.Module):
             first, out_lin = self.ctx[0], self.ctx[1]
             w = first.linear.weight  # [n_agt, 3 n_ctx]: columns (dist, query, ctx)
             d = self.dist(agt_ctrs[hi] - ctx_ctrs[wi])
-            # The query and context parts only for the targets and contexts that have pairs.
-            qi, q_at = torch.unique(hi, return_inverse=True)
-            ci, c_at = torch.unique(wi, return_inverse=True)
-            h = (d @ w[:, :n_ctx].t() + (self.query(agts[qi]) @ w[:, n_ctx:2 * n_ctx].t())[q_at]
-                 + (ctx[ci] @ w[:, 2 * n_ctx:].t())[c_at])
+            wq, wc = w[:, n_ctx:2 * n_ctx].t(), w[:, 2 * n_ctx:].t()
+            if agts.device.type == "cpu" and not torch.is_grad_enabled():
+                # Inference: the query and context parts only for the rows that have pairs
+                # (`unique` would cost a device sync per block on a GPU, and gains nothing in training).
+                qi, q_at = torch.unique(hi, return_inverse=True)
+                ci, c_at = torch.unique(wi, return_inverse=True)
+                h = d @ w[:, :n_ctx].t() + (self.query(agts[qi]) @ wq)[q_at] + (ctx[ci] @ wc)[c_at]
+            else:
+                h = d @ w[:, :n_ctx].t() + (self.query(agts) @ wq)[hi] + (ctx @ wc)[wi]
             msg = out_lin(F.relu(first.norm(h)))
             out = out.index_add(0, hi, msg)
         out = F.relu(self.norm(out))
