@@ -98,6 +98,26 @@ def test_two_level_loader_position_is_in_mid_epoch_checkpoints(store, tmp_path):
     assert state["batches"] == 1 and state["epoch"] == 0 and state["group_shards"] == 1 and state["streams"] == 1
 
 
+def test_workers_survive_loops_stopped_early(tmp_path):
+    """Two persistent workers, and every epoch's training loop cut short (limit_train_batches): torch
+    drops the batches still in flight, some bringing a ring buffer (a KeyError in the next epoch
+    before `BatchLoader` kept buffers on arrival)."""
+    runs = tmp_path / "runs"
+    many = write_store(tmp_path / "store", n_train=12, n_val=6)
+    out = train(compose_train(many, runs, *toy("ToyLinear"), "trainer.max_epochs=3", "loader.num_workers=2",
+                              "loader.sampler=two_level", "loader.batch_size=1", "trainer.limit_train_batches=3"),
+                runs / "toylinear" / "a")
+    assert out.epochs == 3 and out.module.global_step == 9
+
+
+def test_a_store_without_a_val_split_trains_without_validating(tmp_path):
+    runs = tmp_path / "runs"
+    bare = write_store(tmp_path / "store", n_val=0)
+    out = train(compose_train(bare, runs, *toy("ToyLinear"), "trainer.max_epochs=2"), runs / "toylinear" / "a")
+    assert out.epochs == 2 and out.module.global_step == 4 and out.last.is_file()
+    assert not out.module.model.val_losses
+
+
 def test_checkpoint_reloads_to_the_same_bytes_for_every_kind(store, tmp_path):
     runs = tmp_path / "runs"
     st = ScenarioStore(store)

@@ -198,6 +198,8 @@ def train(cfg: Mapping[str, Any], run_dir: str | Path) -> TrainResult:
                                        min_delta=float(es.get("min_delta", 0.0))))
     if kind != "learned":  # one pass at most, on one device: a fitted index is not sharded
         trainer_cfg.update(max_epochs=1, devices=1, strategy="auto", num_sanity_val_steps=0)
+    if val_split is None:  # the store has no validation split: train without validating
+        trainer_cfg.update(limit_val_batches=0, num_sanity_val_steps=0)
     loggers = [CSVLogger(run_dir, name="csv", version=""), TensorBoardLogger(run_dir, name="tensorboard", version="")]
     trainer = pl.Trainer(default_root_dir=run_dir, logger=loggers, callbacks=callbacks,
                          enable_progress_bar=bool(_progress(str(cfg.get("progress", "tqdm")))), **trainer_cfg)
