@@ -125,14 +125,23 @@ class LaneEdges(NamedTuple):
 
     def csr(self, dtype: torch.dtype) -> Tensor:
         """The aggregation as a sparse CSR matrix [N, N * (1 + num_sets)] (u, src) -> 1."""
-        N, width = self.num_nodes, self.num_nodes * (1 + self.num_sets)
-        order = torch.argsort(self.u * width + self.src)  # rows, then columns, in order
-        crow = torch.zeros(N + 1, dtype=torch.int64, device=self.u.device)
-        crow[1:] = torch.cumsum(torch.bincount(self.u, minlength=N), 0)
-        vals = torch.ones(self.u.shape[0], dtype=dtype, device=self.u.device)
-        with warnings.catch_warnings():  # "Sparse CSR tensor support is in beta state": CPU spmm is what we use
-            warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
-            return torch.sparse_csr_tensor(crow, self.src[order], vals, (N, width), check_invariants=False)
+        return ones_csr(self.u, self.src, (self.num_nodes, self.num_nodes * (1 + self.num_sets)), dtype)
+
+    def senders(self) -> tuple[Tensor, Tensor]:
+        """v [E], the sending node of each edge, and its block 1 + set [E] (`src` decoded)."""
+        width = self.num_sets + 1
+        return torch.div(self.src, width, rounding_mode="floor"), self.src % width
+
+
+def ones_csr(rows: Tensor, cols: Tensor, shape: tuple[int, int], dtype: torch.dtype) -> Tensor:
+    """A sparse CSR matrix of `shape` with a 1 at each (rows[k], cols[k]) (repeats add up)."""
+    order = torch.argsort(rows * shape[1] + cols)  # rows, then columns, in order
+    crow = torch.zeros(shape[0] + 1, dtype=torch.int64, device=rows.device)
+    crow[1:] = torch.cumsum(torch.bincount(rows, minlength=shape[0]), 0)
+    vals = torch.ones(rows.shape[0], dtype=dtype, device=rows.device)
+    with warnings.catch_warnings():  # "Sparse CSR tensor support is in beta state": CPU spmm is what we use
+        warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
+        return torch.sparse_csr_tensor(crow, cols[order], vals, shape, check_invariants=False)
 
 
 # --- layers (official layers.py, GroupNorm with one group) -----------------------------------------
@@ -238,10 +247,10 @@ class LaneConv(nn.Module):
     GN-Linear(relu(GN(temp)))). Parameter names follow the official ``fuse`` dict.
 
     With `keep` (sorted node indices) only the rows of `keep` are returned; with CSR edges of the
-    rows' dtype (inference on the CPU) each layer then computes only the rows its successors read: walking back from `keep`,
-    a layer's rows are the next layer's plus their edges' sending nodes (`needed_rows`). A layer
-    with few enough rows aggregates first and transforms after (the layer's 15 matrices applied to
-    [rows, 15 C] sums instead of to all N nodes), the same sum regrouped.
+    rows' dtype (inference on the CPU) each layer then computes only the rows its successors read:
+    walking back from `keep`, a layer's rows are the next layer's plus their edges' sending nodes
+    (`needed_rows`). A layer with few enough rows aggregates first and transforms after (the layer's
+    15 matrices applied to [rows, 15 C] sums instead of to all N nodes), the same sum regrouped.
     """
 
     def __init__(self, n: int = 128, num_scales: int = 6, layers: int = 4) -> None:
@@ -306,17 +315,16 @@ def needed_rows(edges: LaneEdges, keep: Tensor, layers: int) -> list[Tensor | No
     """For each of `layers` LaneConv layers, the sorted nodes whose output a later layer (or `keep`
     after the last) reads; None where those are more than `SUBSET_SHARE` of the nodes (and so for
     every layer before: each reads a superset of the next one's rows)."""
-    N, width = edges.num_nodes, edges.num_sets + 1
-    v = torch.div(edges.src, width, rounding_mode="floor")
+    N = edges.num_nodes
+    v, _ = edges.senders()
     need = torch.zeros(N, dtype=torch.bool, device=keep.device)
     need[keep] = True
     plan: list[Tensor | None] = [None] * layers
     for i in range(layers - 1, -1, -1):
         if int(need.sum()) > N * SUBSET_SHARE:
             break
-        plan[i] = torch.nonzero(need).flatten()
+        plan[i] = torch.nonzero(need).flatten()  # a new tensor: `need` may grow in place below
         if i:
-            need = need.clone()
             need[v[need[edges.u]]] = True
     return plan
 
@@ -327,25 +335,22 @@ def _row_sums(edges: LaneEdges, rows: Tensor, rows_in: Tensor | None, N: int, dt
     node itself, 1 + s: its senders in set s), the rows of x [R, C] (R: `rows_in`, or all N nodes),
     and the row of x of each of `rows`."""
     width = edges.num_sets + 1
-    dev = rows.device
-    where = torch.full((N,), -1, dtype=torch.int64, device=dev)  # node -> row of the output
-    where[rows] = torch.arange(rows.shape[0], device=dev)
-    in_x = torch.arange(N, device=dev) if rows_in is None else torch.full((N,), -1, dtype=torch.int64, device=dev)
-    if rows_in is not None:
-        in_x[rows_in] = torch.arange(rows_in.shape[0], device=dev)
+    M = rows.shape[0]
+    where = _positions(rows, N)  # node -> row of the output
+    in_x = torch.arange(N, device=rows.device) if rows_in is None else _positions(rows_in, N)
     sel = where[edges.u] >= 0
-    src = edges.src[sel]
-    r = torch.cat([where[rows] * width, where[edges.u[sel]] * width + src % width])
-    c = torch.cat([in_x[rows], in_x[torch.div(src, width, rounding_mode="floor")]])
-    order = torch.argsort(r * N + c)
-    crow = torch.zeros(rows.shape[0] * width + 1, dtype=torch.int64, device=dev)
-    crow[1:] = torch.cumsum(torch.bincount(r, minlength=rows.shape[0] * width), 0)
-    vals = torch.ones(r.shape[0], dtype=dtype, device=dev)
-    n_in = N if rows_in is None else int(rows_in.shape[0])
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
-        gather = torch.sparse_csr_tensor(crow, c[order], vals, (rows.shape[0] * width, n_in), check_invariants=False)
+    v, block = edges.senders()
+    r = torch.cat([torch.arange(M, device=rows.device) * width, where[edges.u[sel]] * width + block[sel]])
+    c = torch.cat([in_x[rows], in_x[v[sel]]])
+    gather = ones_csr(r, c, (M * width, N if rows_in is None else int(rows_in.shape[0])), dtype)
     return gather, in_x[rows]
+
+
+def _positions(rows: Tensor, N: int) -> Tensor:
+    """[N] int64: the position of each node in `rows` (its sorted subset), -1 for the others."""
+    out = torch.full((N,), -1, dtype=torch.int64, device=rows.device)
+    out[rows] = torch.arange(rows.shape[0], device=rows.device)
+    return out
 
 
 class MapNet(nn.Module):
@@ -386,14 +391,15 @@ class Att(nn.Module):
             w = first.linear.weight  # [n_agt, 3 n_ctx]: columns (dist, query, ctx)
             d = self.dist(agt_ctrs[hi] - ctx_ctrs[wi])
             wq, wc = w[:, n_ctx:2 * n_ctx].t(), w[:, 2 * n_ctx:].t()
+            h = d @ w[:, :n_ctx].t()
             if agts.device.type == "cpu" and not torch.is_grad_enabled():
                 # Inference: the query and context parts only for the rows that have pairs
                 # (`unique` would cost a device sync per block on a GPU, and gains nothing in training).
                 qi, q_at = torch.unique(hi, return_inverse=True)
                 ci, c_at = torch.unique(wi, return_inverse=True)
-                h = d @ w[:, :n_ctx].t() + (self.query(agts[qi]) @ wq)[q_at] + (ctx[ci] @ wc)[c_at]
+                h = h + (self.query(agts[qi]) @ wq)[q_at] + (ctx[ci] @ wc)[c_at]
             else:
-                h = d @ w[:, :n_ctx].t() + (self.query(agts) @ wq)[hi] + (ctx @ wc)[wi]
+                h = h + (self.query(agts) @ wq)[hi] + (ctx @ wc)[wi]
             msg = out_lin(F.relu(first.norm(h)))
             out = out.index_add(0, hi, msg)
         out = F.relu(self.norm(out))
