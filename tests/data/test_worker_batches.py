@@ -13,7 +13,7 @@ from wm_bench.data.batch import AgentBatch, collate_agents
 from wm_bench.data.dataset import AgentDataset, seed_worker
 from wm_bench.data.shuffle import ResumableLoader, TwoLevelBatchSampler
 from wm_bench.data.store import ScenarioStore
-from wm_bench.data.worker_batches import BatchLoader, PackingCollate, _Ring, pack, unpack
+from wm_bench.data.worker_batches import BatchLoader, PackingCollate, _Ring, _RingAllocator, pack, unpack
 
 
 def _equal(a, b) -> None:
@@ -49,6 +49,49 @@ def test_pack_and_unpack_give_back_the_batch_as_its_own_tensors(store):
     assert again.slot == 1 and again.buffer is not None  # second slot, first use
     third = pack(batch, ring)
     assert third.slot == 0 and third.buffer is None  # a slot the main process already holds
+
+
+def test_a_collate_that_takes_alloc_writes_the_batch_into_the_ring_and_pack_copies_nothing(store):
+    ds = AgentDataset(ScenarioStore(store), "train")
+    items = ds.__getitems__(list(range(12)))
+    want = collate_agents(items)
+    ring = _Ring(2)
+    stale = pack(want, ring)  # slot 0 now holds this batch's bytes; slot 1 is fresh
+    stale.buffer.fill_(7)  # a reused slot holds anything: the padding must be written, not assumed
+    pack(want, ring)
+    alloc = _RingAllocator(ring, collate_agents)
+    batch = collate_agents(items, alloc=alloc)
+    assert alloc.placed.slot == 0 and not alloc.placed.fresh
+    base = stale.buffer.data_ptr()
+    assert all(base <= t.data_ptr() < base + stale.buffer.numel()
+               for t in (getattr(batch, f.name) for f in dataclasses.fields(batch)) if isinstance(t, torch.Tensor))
+    packed = pack(batch, ring, alloc.placed)
+    assert packed.slot == 0 and packed.buffer is None
+    _equal(unpack(packed, stale.buffer), want)
+    with pytest.raises(RuntimeError, match="twice"):
+        alloc([((1,), torch.float32)])
+    # a batch without neighbours: its zero-size tensors carry no bytes, and still come back
+    alone = [it._replace(neighbors=it.neighbors[:0], neighbors_mask=it.neighbors_mask[:0],
+                         neighbor_type=it.neighbor_type[:0]) for it in items[:3]]
+    alloc = _RingAllocator(ring, collate_agents)
+    packed = pack(collate_agents(alone, alloc=alloc), ring, alloc.placed)
+    back = unpack(packed, ring.buffers[packed.slot])
+    _equal(back, collate_agents(alone))
+    assert back.neighbors.shape == (3, 0, *want.neighbors.shape[2:])
+
+
+def test_a_tensor_the_allocator_did_not_make_is_a_clear_error(store):
+    ds = AgentDataset(ScenarioStore(store), "train")
+    items = ds.__getitems__([0, 1])
+
+    def sloppy(items, alloc):
+        b = collate_agents(items, alloc=alloc)
+        return dataclasses.replace(b, dt=b.dt.clone())
+
+    alloc = _RingAllocator(_Ring(1), sloppy)
+    batch = sloppy(items, alloc)
+    with pytest.raises(ValueError, match="not one its allocator handed out"):
+        pack(batch, _Ring(1), alloc.placed)
 
 
 def test_nested_and_odd_fields_survive():

@@ -154,6 +154,17 @@ class SceneBatch(_TensorFields):
     LANE_FEATURES = LANE_FEATURES
 
 
+# Hands out a batch's tensors, uninitialised, given each one's (shape, dtype) in order. A
+# DataLoader worker passes one that lays them out in its shared buffer
+# (`wm_bench.data.worker_batches`), so the batch is written once, where the main process reads it.
+Allocator = Callable[[Sequence[tuple[tuple[int, ...], torch.dtype]]], list[torch.Tensor]]
+
+
+def fresh_tensors(specs: Sequence[tuple[tuple[int, ...], torch.dtype]]) -> list[torch.Tensor]:
+    """The default `Allocator`: a new tensor each."""
+    return [torch.empty(shape, dtype=dtype) for shape, dtype in specs]
+
+
 def _pad(arrays: Sequence[np.ndarray], dtype: np.dtype, fill: float = 0) -> np.ndarray:
     """Stack arrays that differ in their first dimension, padding it to the longest with `fill`."""
     n = max((a.shape[0] for a in arrays), default=0)
@@ -164,30 +175,51 @@ def _pad(arrays: Sequence[np.ndarray], dtype: np.dtype, fill: float = 0) -> np.n
     return out
 
 
+def _pad_into(out: np.ndarray, arrays: Sequence[np.ndarray], fill: float = 0) -> None:
+    """`_pad` into `out` [len(arrays), n, ...], which may hold anything: filled first, then each
+    array copied in (writing the padding row by row instead cost more)."""
+    out.fill(fill)
+    for i, a in enumerate(arrays):
+        out[i, : a.shape[0]] = a
+
+
 def _t(a: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(a))
 
 
-def collate_agents(items: Sequence[AgentItem]) -> AgentBatch:
-    """Stack `AgentItem`s into an `AgentBatch`, padding neighbours and lanes to the batch maximum."""
-    return AgentBatch(
-        history=_t(np.stack([it.history for it in items]).astype(np.float32, copy=False)),
-        history_mask=_t(np.stack([it.history_mask for it in items])),
-        future=_t(np.stack([it.future for it in items]).astype(np.float32, copy=False)),
-        future_mask=_t(np.stack([it.future_mask for it in items])),
-        neighbors=_t(_pad([it.neighbors for it in items], np.float32)),
-        neighbors_mask=_t(_pad([it.neighbors_mask for it in items], np.bool_)),
-        neighbor_type=_t(_pad([it.neighbor_type for it in items], np.int64, -1)),
-        lanes=_t(_pad([it.lanes for it in items], np.float32)),
-        lanes_mask=_t(_pad([it.lanes_mask for it in items], np.bool_)),
-        agent_type=torch.tensor([int(it.agent_type) for it in items], dtype=torch.int64),
-        world_from_agent=_t(np.stack([it.world_from_agent for it in items]).astype(np.float64, copy=False)),
-        scenario_index=torch.tensor([it.scenario_index for it in items], dtype=torch.int64),
-        agent_row=torch.tensor([it.agent_row for it in items], dtype=torch.int64),
-        dt=torch.tensor([it.dt for it in items], dtype=torch.float64),
-        scenario_ids=tuple(it.scenario_id for it in items),
-        track_ids=tuple(it.track_id for it in items),
-    )
+def collate_agents(items: Sequence[AgentItem], alloc: Allocator = fresh_tensors) -> AgentBatch:
+    """Stack `AgentItem`s into an `AgentBatch`, padding neighbours and lanes to the batch maximum;
+    the batch's tensors come from `alloc` (all in one call)."""
+    if not items:
+        raise ValueError("collate_agents: no items to collate")
+    first, B = items[0], len(items)
+    N = max(it.neighbors.shape[0] for it in items)
+    L = max(it.lanes.shape[0] for it in items)
+    f32, i64, f64, b = torch.float32, torch.int64, torch.float64, torch.bool
+    tensors = alloc([((B, *first.history.shape), f32), ((B, *first.history_mask.shape), b),
+                     ((B, *first.future.shape), f32), ((B, *first.future_mask.shape), b),
+                     ((B, N, *first.neighbors.shape[1:]), f32), ((B, N, *first.neighbors_mask.shape[1:]), b),
+                     ((B, N), i64), ((B, L, *first.lanes.shape[1:]), f32), ((B, L, *first.lanes_mask.shape[1:]), b),
+                     ((B,), i64), ((B, 3, 3), f64), ((B,), i64), ((B,), i64), ((B,), f64)])
+    a = [t.numpy() for t in tensors]
+    np.stack([it.history for it in items], out=a[0])
+    np.stack([it.history_mask for it in items], out=a[1])
+    np.stack([it.future for it in items], out=a[2])
+    np.stack([it.future_mask for it in items], out=a[3])
+    _pad_into(a[4], [it.neighbors for it in items])
+    _pad_into(a[5], [it.neighbors_mask for it in items], False)
+    _pad_into(a[6], [it.neighbor_type for it in items], -1)
+    _pad_into(a[7], [it.lanes for it in items])
+    _pad_into(a[8], [it.lanes_mask for it in items], False)
+    a[9][:] = [int(it.agent_type) for it in items]
+    np.stack([it.world_from_agent for it in items], out=a[10])
+    a[11][:] = [it.scenario_index for it in items]
+    a[12][:] = [it.agent_row for it in items]
+    a[13][:] = [it.dt for it in items]
+    names = ("history", "history_mask", "future", "future_mask", "neighbors", "neighbors_mask", "neighbor_type",
+             "lanes", "lanes_mask", "agent_type", "world_from_agent", "scenario_index", "agent_row", "dt")
+    return AgentBatch(**dict(zip(names, tensors)), scenario_ids=tuple(it.scenario_id for it in items),
+                      track_ids=tuple(it.track_id for it in items))
 
 
 def collate_scenes(items: Sequence[SceneItem]) -> SceneBatch:

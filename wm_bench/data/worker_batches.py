@@ -14,6 +14,11 @@ beyond the one it is returning, dealing indices round-robin, so a worker's ring 
 `prefetch_factor + 2` buffers never overwrites a batch the main process has not copied yet. A
 buffer crosses (as a file descriptor) only the first time its slot is used; later batches name
 the slot, and the main process keeps the buffers it was sent.
+
+A collate function that takes an `alloc` keyword (`wm_bench.data.batch.Allocator`, as
+`collate_agents` does) is handed one that lays its tensors out in the ring's next buffer, so the
+worker writes the batch once, straight into shared memory, and `pack` copies nothing: that copy
+was 0.6 ms of a worker's 10-11 ms per batch of 64 on the full Alignment store.
 `BatchLoader` does all this when it has workers and is not pinning memory (pinned batches go
 torch's way).
 """
@@ -21,6 +26,7 @@ torch's way).
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import uuid
 from collections import OrderedDict
 from collections.abc import Callable, Iterator
@@ -94,8 +100,9 @@ def _walk(obj: Any, tensor: Callable[[torch.Tensor], Any]) -> Any:
     return obj
 
 
-def pack(batch: Any, ring: _Ring) -> Packed:
-    """Copy every CPU tensor of `batch` into the ring's next buffer (module doc)."""
+def pack(batch: Any, ring: _Ring, placed: _Placed | None = None) -> Packed:
+    """Copy every CPU tensor of `batch` into the ring's next buffer (module doc). With `placed`, the
+    batch's tensors already lie in that slot's buffer (`_RingAllocator`) and nothing is copied."""
     slots: list[tuple[torch.Tensor, _Tensor]] = []
     end = 0
 
@@ -107,11 +114,59 @@ def pack(batch: Any, ring: _Ring) -> Packed:
         end += -(-t.numel() * t.element_size() // _ALIGN) * _ALIGN
         return slots[-1][1]
 
+    def located(t: torch.Tensor) -> Any:
+        if t.device.type != "cpu" or t.requires_grad:
+            return t
+        if t.numel() == 0:  # holds no bytes (its data pointer may be anything)
+            return _Tensor(0, t.dtype, tuple(t.shape))
+        offset = t.data_ptr() - placed.buffer.data_ptr()
+        if not (t.is_contiguous() and 0 <= offset and offset + t.numel() * t.element_size() <= placed.nbytes):
+            raise ValueError(f"collate {placed.collate!r} returned a tensor {tuple(t.shape)} {t.dtype} that is not "
+                             "one its allocator handed out: a collate that takes `alloc` must make every tensor with it")
+        return _Tensor(offset, t.dtype, tuple(t.shape))
+
+    if placed is not None:
+        structure = _walk(batch, located)
+        return Packed(structure, ring.token, placed.slot, placed.nbytes, placed.buffer if placed.fresh else None)
     structure = _walk(batch, place)
     slot, buffer, fresh = ring.next(end)
     for t, where in slots:
         _view(buffer, where).copy_(t)
     return Packed(structure, ring.token, slot, end, buffer if fresh else None)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Placed:
+    """The ring slot a collate's tensors were allocated in."""
+
+    slot: int
+    buffer: torch.Tensor
+    fresh: bool
+    nbytes: int
+    collate: Any
+
+
+class _RingAllocator:
+    """A `wm_bench.data.batch.Allocator` laying a batch's tensors out in the ring's next buffer, as
+    `pack` would have copied them (one call per batch)."""
+
+    def __init__(self, ring: _Ring, collate: Any) -> None:
+        self.ring, self.collate = ring, collate
+        self.placed: _Placed | None = None
+
+    def __call__(self, specs: Any) -> list[torch.Tensor]:
+        if self.placed is not None:
+            raise RuntimeError(f"collate {self.collate!r} called its allocator twice for one batch")
+        where, end = [], 0
+        for shape, dtype in specs:
+            where.append(_Tensor(end, dtype, tuple(int(d) for d in shape)))
+            n = dtype.itemsize
+            for d in shape:
+                n *= int(d)
+            end += -(-n // _ALIGN) * _ALIGN
+        slot, buffer, fresh = self.ring.next(end)
+        self.placed = _Placed(slot, buffer, fresh, end, self.collate)
+        return [_view(buffer, w) for w in where]
 
 
 class _Ring:
@@ -169,6 +224,14 @@ def unpack(packed: Packed, buffer: torch.Tensor) -> Any:
     return _rebuild(packed.structure, lambda w: _view(copy, w))
 
 
+def _takes_alloc(collate: Any) -> bool:
+    """Whether `collate` accepts an `alloc` keyword (`wm_bench.data.batch.Allocator`)."""
+    try:
+        return "alloc" in inspect.signature(collate).parameters
+    except (TypeError, ValueError):  # no signature to read (a builtin)
+        return False
+
+
 class PackingCollate:
     """A collate function that packs its batch into a ring of `ring` buffers when it runs in a
     DataLoader worker (each worker process has its own copy, hence its own ring)."""
@@ -176,17 +239,21 @@ class PackingCollate:
     def __init__(self, collate: Callable[[list[Any]], Any], ring: int) -> None:
         self.collate, self.ring_size = collate, ring
         self._ring: _Ring | None = None
+        self._into = _takes_alloc(collate)
 
     def __call__(self, items: list[Any]) -> Any:
-        batch = self.collate(items)
         if get_worker_info() is None:
-            return batch
+            return self.collate(items)
         if self._ring is None:
             self._ring = _Ring(self.ring_size)
-        return pack(batch, self._ring)
+        if not self._into:
+            return pack(self.collate(items), self._ring)
+        alloc = _RingAllocator(self._ring, self.collate)
+        batch = self.collate(items, alloc=alloc)
+        return pack(batch, self._ring, alloc.placed)
 
     def __getstate__(self) -> dict:  # a spawned worker starts with a ring of its own
-        return {"collate": self.collate, "ring_size": self.ring_size, "_ring": None}
+        return {"collate": self.collate, "ring_size": self.ring_size, "_ring": None, "_into": self._into}
 
 
 class BatchLoader(DataLoader):
