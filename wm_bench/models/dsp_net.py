@@ -229,8 +229,8 @@ class LinearResIO(nn.Module):
                           if n_in != n_out else None)
 
     def forward(self, x: Tensor) -> Tensor:
-        out = self.norm2(self.linear2(F.relu(self.norm1(self.linear1(x)))))
-        return F.relu(out + (x if self.transform is None else self.transform(x)))
+        out = self.norm1.rows(self.linear1(x), relu=True)
+        return self.norm2.rows(self.linear2(out), relu=True, residual=x if self.transform is None else self.transform(x))
 
 
 class DSPActorNet(ActorNet):
@@ -258,8 +258,8 @@ class GraphAggregation(nn.Module):
         h = self.ctx(x)
         pooled = h.index_select(0, table.reshape(-1)).view(M, table.shape[1], n).amax(dim=1)
         w = self.fuse.linear.weight  # [n, 2n]: columns (cell, pooled); the concatenation applied in two parts
-        y = F.relu(self.fuse.norm(torch.addmm(x @ w[:, :n].t(), pooled, w[:, n:].t())))
-        return F.relu(self.out(y) + x)
+        y = self.fuse.norm.rows(torch.addmm(x @ w[:, :n].t(), pooled, w[:, n:].t()), relu=True)
+        return self.out.norm.rows(self.out.linear(y), relu=True, residual=x)
 
 
 class GraphAtt(nn.Module):
@@ -296,7 +296,7 @@ class GraphAtt(nn.Module):
             score = (q.index_select(0, di) * k.index_select(0, si)).sum(-1)
             a = segment_softmax(F.leaky_relu(score / math.sqrt(n_dst), 0.1), di, Nd)
             agg = scatter_sum(a[:, None] * v.index_select(0, si), di, Nd)
-        return self.ffn(F.relu(x + self.out(agg)))
+        return self.ffn(self.out.norm.rows(self.out.linear(agg), relu=True, residual=x))
 
 
 class GoalDecoder(nn.Module):

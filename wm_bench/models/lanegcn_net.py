@@ -54,6 +54,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from wm_bench.models.norm_kernels import fast_rows, layer_norm_rows
+
 # The official config: distances (m) of the fusion blocks and the PredLoss constants.
 ACTOR2MAP_DIST = 7.0
 MAP2ACTOR_DIST = 6.0
@@ -156,6 +158,16 @@ class GroupNorm1(nn.GroupNorm):
             return F.layer_norm(x, (self.num_channels,), self.weight, self.bias, self.eps)
         return super().forward(x)
 
+    def rows(self, y: Tensor, relu: bool = False, residual: Tensor | None = None) -> Tensor:
+        """relu?(self(y) (+ residual)): one numba pass on [N, C] rows at CPU inference
+        (`wm_bench.models.norm_kernels`), torch's ops otherwise."""
+        if y.dim() == 2 and fast_rows(y, residual):
+            return layer_norm_rows(y, self.weight, self.bias, self.eps, relu, residual)
+        out = self(y)
+        if residual is not None:
+            out = out + residual
+        return F.relu(out) if relu else out
+
 
 def _gn(c: int) -> GroupNorm1:
     return GroupNorm1(c)
@@ -169,8 +181,7 @@ class Linear(nn.Module):
         self.linear, self.norm, self.act = nn.Linear(n_in, n_out, bias=False), _gn(n_out), act
 
     def forward(self, x: Tensor) -> Tensor:
-        out = self.norm(self.linear(x))
-        return F.relu(out) if self.act else out
+        return self.norm.rows(self.linear(x), relu=self.act)
 
 
 class LinearRes(nn.Module):
@@ -182,8 +193,8 @@ class LinearRes(nn.Module):
         self.norm1, self.norm2 = _gn(n), _gn(n)
 
     def forward(self, x: Tensor) -> Tensor:
-        out = self.norm2(self.linear2(F.relu(self.norm1(self.linear1(x)))))
-        return F.relu(out + x)
+        out = self.norm1.rows(self.linear1(x), relu=True)
+        return self.norm2.rows(self.linear2(out), relu=True, residual=x)
 
 
 class Conv1d(nn.Module):
@@ -297,8 +308,9 @@ class LaneConv(nn.Module):
                 gather, local = _row_sums(edges, rows, rows_in, N, x.dtype)
                 temp = (gather @ x).view(rows.shape[0], len(self.keys) * C) @ self.stacked_weight(i, True)
                 res = x[local]
-            x = F.relu(self.fuse["norm"][i](temp))
-            x = F.relu(self.fuse["ctr2"][i](x) + res)
+            x = self.fuse["norm"][i].rows(temp, relu=True)
+            ctr2 = self.fuse["ctr2"][i]
+            x = ctr2.norm.rows(ctr2.linear(x), relu=True, residual=res)
             rows_in = rows
         if keep is not None and rows_in is None:
             x = x[keep]
@@ -400,10 +412,10 @@ class Att(nn.Module):
                 h = h + (self.query(agts[qi]) @ wq)[q_at] + (ctx[ci] @ wc)[c_at]
             else:
                 h = h + (self.query(agts) @ wq)[hi] + (ctx @ wc)[wi]
-            msg = out_lin(F.relu(first.norm(h)))
+            msg = out_lin(first.norm.rows(h, relu=True))
             out = out.index_add(0, hi, msg)
-        out = F.relu(self.norm(out))
-        return F.relu(self.linear(out) + res)
+        out = self.norm.rows(out, relu=True)
+        return self.linear.norm.rows(self.linear.linear(out), relu=True, residual=res)
 
 
 class AttDest(nn.Module):
