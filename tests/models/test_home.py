@@ -404,11 +404,13 @@ def test_configs_build_the_published_and_the_tiny_model():
     assert sc.lane_radius == 0.0 and not sc.lane_nodes
     assert big.grid.size == 224 and small.grid.size == 64 and big.sampler.kind == "mr"
     assert build_predictor(model_config("home_tiny", "model.sampler=fde"), frame_dt=0.3).sampler.kind == "fde"
-    # The cheaper option of home.yaml's comment (the same 112 m square at 1 m/px, one conv per stage,
-    # half the widths, the heatmap at 2 m/px): about 0.12 s per 21-agent scene on one CPU thread.
-    fast = build_predictor(model_config("home", *FAST), frame_dt=0.1)
-    assert count_parameters(fast) == 718_189 and fast.sample_config.raster_size == 112
-    assert (fast.grid.size, fast.grid.resolution) == (56, 2.0)
+    # home_small.yaml (the same 112 m square at 1 m/px, one conv per stage, half the widths, the heatmap
+    # at 2 m/px): about 0.11 s per 21-agent scene on one CPU thread. It is home.yaml with FAST's overrides.
+    for fast in (build_predictor(model_config("home_small"), frame_dt=0.1),
+                 build_predictor(model_config("home", *FAST), frame_dt=0.1)):
+        assert count_parameters(fast) == 718_189 and fast.sample_config.raster_size == 112
+        assert (fast.grid.size, fast.grid.resolution) == (56, 2.0)
+        assert (fast.sample_config.raster_resolution, fast.sample_config.raster_max) == (1.0, 2)
 
 
 def test_predict_is_world_frame_sorted_and_scenes_are_independent(store):

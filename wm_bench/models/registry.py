@@ -39,7 +39,7 @@ MODELS: dict[str, str] = {
     "slstm_features": "wm_bench.models.slstm:SocialFeaturesLSTM",
     "hivt": "wm_bench.models.hivt:HiVT",  # conf/model: hivt64, hivt128 (published sizes), hivt_tiny
     "lanegcn": "wm_bench.models.lanegcn:LaneGCN",  # conf/model: lanegcn (published size), lanegcn_tiny
-    "home": "wm_bench.models.home:HOME",  # conf/model: home (the paper's design, our widths), home_tiny
+    "home": "wm_bench.models.home:HOME",  # conf/model: home (the paper's design, our widths), home_small, home_tiny
     "dsp": "wm_bench.models.dsp:DSP",  # conf/model: dsp (published size), dsp_tiny
     # The simulator's GAMMA as a predictor: named by path only (models never import closedloop).
     "gamma": "wm_bench.closedloop.gamma_predictor:GammaPredictor",

@@ -5,9 +5,9 @@
 # 224 x 224 heatmap of the endpoint (pixel focal loss vs a Gaussian), K endpoints sampled from it (MR-optimised
 # greedy, or FDE-optimised iterative) and an MLP that completes each trajectory. 3,056,781 parameters (the paper
 # gives no count; the widths are ours, the WM copy has 4.36M). About 2.5-2.8 s per 21-agent scene on one CPU
-# thread (rasters included), against a 300 ms target. A cheaper option, about 0.12 s (accuracy not measured):
-#   model.raster_size=112 model.raster_resolution=1.0 model.encoder_channels=[16,32,64,128]
-#   model.convs_per_stage=1 model.decoder_channels=[128,64,32,16]   (718,189 parameters, heatmap at 2 m/px)
+# thread (rasters included), against a 300 ms target. model=home_small is the same design at 112 px, 1 m/px and
+# narrower widths (718,189 parameters, heatmap at 2 m/px): about 0.11 s a scene, and on the demo store more
+# accurate after 4 minutes of training than this one after 68 (docs/models.md, "HOME small").
 name: home
 _target_: wm_bench.models.home.HOME
 num_modes: 6
