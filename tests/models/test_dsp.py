@@ -507,6 +507,9 @@ def test_configs_build_the_published_and_the_tiny_model():
     assert sc.lane_nodes and sc.node_radius == 100.0 and sc.num_scales == 6 and sc.lane_radius == 0.0
     assert set(sc.lane_kinds) == {LaneKind.DRIVING, LaneKind.BIKE, LaneKind.BUS}
     assert sc.da_grid and sc.da_resolution == 1.0 and sc.da_radius == 100.0 and tuple(sc.da_scales) == (1, 2, 4, 8)
+    coarse = build_predictor(model_config("dsp_2m"), frame_dt=0.3, obs_len=20, fut_len=30)
+    assert count_parameters(coarse) == 3_252_829  # the same network, on a grid of 2 m cells
+    assert coarse.sample_config == dataclasses.replace(sc, da_resolution=2.0)
 
 
 def test_predict_is_world_frame_sorted_and_scenes_are_independent(store):
