@@ -42,7 +42,7 @@ sys.path.insert(0, str(REPO))
 # target p50 on CPU (ms) and the paper's per-call figure (s), by model
 TARGET_MS = {"cv": 0.1, "ca": 0.1, "knn": 2.0, "sknn": 2.0, "lstm": 5.0, "slstm_features": 5.0, "slstm": 15.0,
              "hivt64": 40.0, "lanegcn": 60.0, "dsp": 150.0, "home": 300.0,
-             "home_small": 300.0, "dsp_2m": 150.0}
+             "home_small": 300.0, "dsp_2m": 150.0, "lanegcn_50m": 60.0}
 PAPER_S = {"cv": 0.001, "ca": 0.001, "knn": 0.224, "sknn": 0.248, "lstm": 0.010, "slstm_features": 0.014,
            "hivt64": 0.024, "hivt128": 0.024, "lanegcn": 0.024}
 ROWS = 21

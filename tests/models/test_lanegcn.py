@@ -327,6 +327,9 @@ def test_configs_build_the_published_and_the_tiny_model():
     sc = big.sample_config
     assert sc.lane_nodes and sc.node_radius == 100.0 and sc.num_scales == 6 and sc.lane_radius == 0.0
     assert set(sc.lane_kinds) == {LaneKind.DRIVING, LaneKind.BIKE, LaneKind.BUS}
+    near = build_predictor(model_config("lanegcn_50m"), frame_dt=0.3, obs_len=20, fut_len=30)
+    assert count_parameters(near) == 3_701_161  # the same network, on the nodes within 50 m
+    assert near.sample_config == dataclasses.replace(sc, node_radius=50.0)
 
 
 def test_predict_is_world_frame_sorted_and_scenes_are_independent(store):

@@ -34,7 +34,7 @@ def test_the_models_are_registered_with_one_config_each():
     assert sorted(MODELS) == sorted(EXPECTED_KIND)
     files = sorted(p.stem for p in (CONF / "model").glob("*.yaml"))
     assert files == sorted([*EXPECTED_KIND, "custom", "slstm_paper", "none", "hivt64", "hivt128", "hivt_tiny",
-                           "lanegcn_tiny", "home_tiny", "home_small", "dsp_tiny", "dsp_2m"])
+                           "lanegcn_tiny", "home_tiny", "home_small", "dsp_tiny", "dsp_2m", "lanegcn_50m"])
 
 
 def test_slstm_paper_preset_has_the_paper_sizes():
