@@ -2,7 +2,7 @@
 
     python bench/predictors.py [--models cv ca knn knn_exact sknn lstm slstm_features slstm hivt64 hivt128
                                          lanegcn]
-                               [--repeats 200] [--stored 200000] [--threads 1]
+                               [--repeats 200] [--stored 200000] [--threads 1] [--set model.KEY=VALUE ...]
 
 Each model is built from its conf/model yaml at the demo time base (0.3 s, 20 + 30 frames): CV/CA
 as they are, KNN/S-KNN fitted on `--stored` synthetic samples through fit_batch / fit_end (the
@@ -48,7 +48,8 @@ PAPER_S = {"cv": 0.001, "ca": 0.001, "knn": 0.224, "sknn": 0.248, "lstm": 0.010,
 ROWS = 21
 
 
-def model_config(name: str) -> dict:
+def model_config(name: str, overrides: tuple[str, ...] = ()) -> dict:
+    """conf/model/<name>.yaml as train.py composes it, with Hydra `overrides` (``model.key=value``)."""
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
@@ -56,7 +57,7 @@ def model_config(name: str) -> dict:
 
     register_resolvers()
     with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):
-        return OmegaConf.to_container(compose("train", overrides=[f"model={name}"]).model, resolve=True)
+        return OmegaConf.to_container(compose("train", overrides=[f"model={name}", *overrides]).model, resolve=True)
 
 
 def scene_size(model, obs) -> dict:
@@ -134,8 +135,16 @@ def main() -> int:
     parser.add_argument("--train-steps", type=int, default=0)
     parser.add_argument("--train-scenes", type=int, default=4)
     parser.add_argument("--heap", choices=["retain", "default"], default="retain")
+    parser.add_argument("--set", nargs="+", default=[], metavar="model.KEY=VALUE",
+                        help="Hydra overrides applied to every model's config (a variant without its own yaml, "
+                             "e.g. model.da_resolution=1.5); rows are labelled with them, targets are the model's")
     parser.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "predictors.json")
     args = parser.parse_args()
+    bad = [o for o in args.set if not o.lstrip("+~").startswith("model.") or "=" not in o]
+    if bad:
+        parser.error(f"--set takes model.KEY=VALUE overrides, got {bad}")
+    overrides = tuple(args.set)
+    label = "" if not overrides else "[" + " ".join(overrides) + "]"
 
     import numpy as np
     import torch
@@ -151,7 +160,7 @@ def main() -> int:
         base = "knn" if name == "knn_exact" else name
         t0 = time.perf_counter()
         if base not in built:
-            built[base] = build_for_timing(model_config(base), ckpt=None, stored=args.stored)
+            built[base] = build_for_timing(model_config(base, overrides), ckpt=None, stored=args.stored)
         model, source = built[base]
         if hasattr(model, "knn_exact"):
             model.knn_exact = name == "knn_exact"  # same index, other search
@@ -165,17 +174,17 @@ def main() -> int:
         scene = {**scene_size(model, obs), "minor_faults_per_call": round(scene_faults, 1)}
         if args.train_steps and getattr(model, "kind", "") == "learned":
             scene.update(train_throughput(model, args.train_steps, args.train_scenes))
-        rows.append({"model": name, "p50_ms": p50, "p95_ms": p95, "mean_ms": float(t.mean()),
+        rows.append({"model": name + label, "p50_ms": p50, "p95_ms": p95, "mean_ms": float(t.mean()),
                      "target_ms": target, "meets_target": None if target is None else p50 < target,
                      "paper_s": PAPER_S.get(name), "source": source, "setup_s": round(setup, 2), **scene})
         extra = "".join(f"; {k} {v}" for k, v in scene.items())
-        print(f"{name}: p50 {p50:.3f} ms, p95 {p95:.3f} ms ({source}; setup {setup:.1f} s{extra})", flush=True)
+        print(f"{name}{label}: p50 {p50:.3f} ms, p95 {p95:.3f} ms ({source}; setup {setup:.1f} s{extra})", flush=True)
     print(f"\n| model | p50 ms | p95 ms | target ms | paper s |\n|---|---:|---:|---:|---:|")
     for r in rows:
         tgt = "" if r["target_ms"] is None else f"< {r['target_ms']:g} {'ok' if r['meets_target'] else 'MISSED'}"
         paper = "" if r["paper_s"] is None else f"{r['paper_s']:g}"
         print(f"| {r['model']} | {r['p50_ms']:.3f} | {r['p95_ms']:.3f} | {tgt} | {paper} |")
-    res = {"scene_rows": ROWS, "heap": args.heap, "heap_settings": heap, "repeats": args.repeats, "train_steps": args.train_steps,
+    res = {"scene_rows": ROWS, "overrides": list(overrides), "heap": args.heap, "heap_settings": heap, "repeats": args.repeats, "train_steps": args.train_steps,
            "train_scenes": args.train_scenes, "stored": args.stored, "threads": args.threads,
            "machine": platform.platform(), "processor": platform.processor(), "torch": torch.__version__,
            "results": rows}
