@@ -169,9 +169,8 @@ def _pad(arrays: Sequence[np.ndarray], dtype: np.dtype, fill: float = 0) -> np.n
     """Stack arrays that differ in their first dimension, padding it to the longest with `fill`."""
     n = max((a.shape[0] for a in arrays), default=0)
     tail = arrays[0].shape[1:] if arrays else ()
-    out = np.full((len(arrays), n, *tail), fill, dtype=dtype)
-    for i, a in enumerate(arrays):
-        out[i, : a.shape[0]] = a
+    out = np.empty((len(arrays), n, *tail), dtype=dtype)
+    _pad_into(out, arrays, fill)
     return out
 
 
@@ -196,29 +195,24 @@ def collate_agents(items: Sequence[AgentItem], alloc: Allocator = fresh_tensors)
     N = max(it.neighbors.shape[0] for it in items)
     L = max(it.lanes.shape[0] for it in items)
     f32, i64, f64, b = torch.float32, torch.int64, torch.float64, torch.bool
-    tensors = alloc([((B, *first.history.shape), f32), ((B, *first.history_mask.shape), b),
-                     ((B, *first.future.shape), f32), ((B, *first.future_mask.shape), b),
-                     ((B, N, *first.neighbors.shape[1:]), f32), ((B, N, *first.neighbors_mask.shape[1:]), b),
-                     ((B, N), i64), ((B, L, *first.lanes.shape[1:]), f32), ((B, L, *first.lanes_mask.shape[1:]), b),
-                     ((B,), i64), ((B, 3, 3), f64), ((B,), i64), ((B,), i64), ((B,), f64)])
-    a = [t.numpy() for t in tensors]
-    np.stack([it.history for it in items], out=a[0])
-    np.stack([it.history_mask for it in items], out=a[1])
-    np.stack([it.future for it in items], out=a[2])
-    np.stack([it.future_mask for it in items], out=a[3])
-    _pad_into(a[4], [it.neighbors for it in items])
-    _pad_into(a[5], [it.neighbors_mask for it in items], False)
-    _pad_into(a[6], [it.neighbor_type for it in items], -1)
-    _pad_into(a[7], [it.lanes for it in items])
-    _pad_into(a[8], [it.lanes_mask for it in items], False)
-    a[9][:] = [int(it.agent_type) for it in items]
-    np.stack([it.world_from_agent for it in items], out=a[10])
-    a[11][:] = [it.scenario_index for it in items]
-    a[12][:] = [it.agent_row for it in items]
-    a[13][:] = [it.dt for it in items]
-    names = ("history", "history_mask", "future", "future_mask", "neighbors", "neighbors_mask", "neighbor_type",
-             "lanes", "lanes_mask", "agent_type", "world_from_agent", "scenario_index", "agent_row", "dt")
-    return AgentBatch(**dict(zip(names, tensors)), scenario_ids=tuple(it.scenario_id for it in items),
+    specs = {"history": ((B, *first.history.shape), f32), "history_mask": ((B, *first.history_mask.shape), b),
+             "future": ((B, *first.future.shape), f32), "future_mask": ((B, *first.future_mask.shape), b),
+             "neighbors": ((B, N, *first.neighbors.shape[1:]), f32),
+             "neighbors_mask": ((B, N, *first.neighbors_mask.shape[1:]), b), "neighbor_type": ((B, N), i64),
+             "lanes": ((B, L, *first.lanes.shape[1:]), f32), "lanes_mask": ((B, L, *first.lanes_mask.shape[1:]), b),
+             "agent_type": ((B,), i64), "world_from_agent": ((B, 3, 3), f64), "scenario_index": ((B,), i64),
+             "agent_row": ((B,), i64), "dt": ((B,), f64)}
+    tensors = dict(zip(specs, alloc(list(specs.values()))))
+    a = {k: t.numpy() for k, t in tensors.items()}
+    for k in ("history", "history_mask", "future", "future_mask", "world_from_agent"):
+        np.stack([getattr(it, k) for it in items], out=a[k])
+    for k, fill in (("neighbors", 0), ("neighbors_mask", False), ("neighbor_type", -1), ("lanes", 0),
+                    ("lanes_mask", False)):
+        _pad_into(a[k], [getattr(it, k) for it in items], fill)
+    a["agent_type"][:] = [int(it.agent_type) for it in items]
+    for k in ("scenario_index", "agent_row", "dt"):
+        a[k][:] = [getattr(it, k) for it in items]
+    return AgentBatch(**tensors, scenario_ids=tuple(it.scenario_id for it in items),
                       track_ids=tuple(it.track_id for it in items))
 
 

@@ -54,6 +54,23 @@ class _Tensor:
     dtype: torch.dtype
     shape: tuple[int, ...]
 
+    @property
+    def nbytes(self) -> int:
+        n = self.dtype.itemsize
+        for d in self.shape:
+            n *= d
+        return n
+
+    @property
+    def end(self) -> int:
+        """Where the next tensor may start."""
+        return self.offset + -(-self.nbytes // _ALIGN) * _ALIGN
+
+
+def _left_to_torch(t: torch.Tensor) -> bool:
+    """Tensors that no buffer carries: torch transfers them its own way."""
+    return t.device.type != "cpu" or t.requires_grad
+
 
 @dataclasses.dataclass(frozen=True)
 class _Object:
@@ -108,22 +125,22 @@ def pack(batch: Any, ring: _Ring, placed: _Placed | None = None) -> Packed:
 
     def place(t: torch.Tensor) -> Any:
         nonlocal end
-        if t.device.type != "cpu" or t.requires_grad:
-            return t  # left to torch's own transfer
+        if _left_to_torch(t):
+            return t
         slots.append((t, _Tensor(end, t.dtype, tuple(t.shape))))
-        end += -(-t.numel() * t.element_size() // _ALIGN) * _ALIGN
+        end = slots[-1][1].end
         return slots[-1][1]
 
     def located(t: torch.Tensor) -> Any:
-        if t.device.type != "cpu" or t.requires_grad:
+        if _left_to_torch(t):
             return t
         if t.numel() == 0:  # holds no bytes (its data pointer may be anything)
             return _Tensor(0, t.dtype, tuple(t.shape))
-        offset = t.data_ptr() - placed.buffer.data_ptr()
-        if not (t.is_contiguous() and 0 <= offset and offset + t.numel() * t.element_size() <= placed.nbytes):
+        where = _Tensor(t.data_ptr() - placed.buffer.data_ptr(), t.dtype, tuple(t.shape))
+        if not (t.is_contiguous() and 0 <= where.offset and where.offset + where.nbytes <= placed.nbytes):
             raise ValueError(f"collate {placed.collate!r} returned a tensor {tuple(t.shape)} {t.dtype} that is not "
                              "one its allocator handed out: a collate that takes `alloc` must make every tensor with it")
-        return _Tensor(offset, t.dtype, tuple(t.shape))
+        return where
 
     if placed is not None:
         structure = _walk(batch, located)
@@ -160,10 +177,7 @@ class _RingAllocator:
         where, end = [], 0
         for shape, dtype in specs:
             where.append(_Tensor(end, dtype, tuple(int(d) for d in shape)))
-            n = dtype.itemsize
-            for d in shape:
-                n *= int(d)
-            end += -(-n // _ALIGN) * _ALIGN
+            end = where[-1].end
         slot, buffer, fresh = self.ring.next(end)
         self.placed = _Placed(slot, buffer, fresh, end, self.collate)
         return [_view(buffer, w) for w in where]
@@ -191,10 +205,7 @@ class _Ring:
 
 
 def _view(buffer: torch.Tensor, where: _Tensor) -> torch.Tensor:
-    n = where.dtype.itemsize
-    for d in where.shape:
-        n *= d
-    return buffer[where.offset : where.offset + n].view(where.dtype).view(where.shape)
+    return buffer[where.offset : where.offset + where.nbytes].view(where.dtype).view(where.shape)
 
 
 def _rebuild(obj: Any, tensor: Callable[[_Tensor], torch.Tensor]) -> Any:

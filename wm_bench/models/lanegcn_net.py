@@ -54,7 +54,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from wm_bench.models.norm_kernels import fast_rows, layer_norm_rows
+from wm_bench.models.norm_kernels import layer_norm_rows
 
 # The official config: distances (m) of the fusion blocks and the PredLoss constants.
 ACTOR2MAP_DIST = 7.0
@@ -161,7 +161,7 @@ class GroupNorm1(nn.GroupNorm):
     def rows(self, y: Tensor, relu: bool = False, residual: Tensor | None = None) -> Tensor:
         """relu?(self(y) (+ residual)): one numba pass on [N, C] rows at CPU inference
         (`wm_bench.models.norm_kernels`), torch's ops otherwise."""
-        if y.dim() == 2 and fast_rows(y, residual):
+        if y.dim() == 2:  # the LayerNorm it equals (torch's ops where the kernel does not apply)
             return layer_norm_rows(y, self.weight, self.bias, self.eps, relu, residual)
         out = self(y)
         if residual is not None:
