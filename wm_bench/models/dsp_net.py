@@ -87,6 +87,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from wm_bench.models.cpu_linear import Dense, linear
 from wm_bench.models.graph_ops import scatter_max, scatter_sum, segment_softmax
 from wm_bench.models.lanegcn_net import (Att, LaneConv, LaneEdges, LaneNodesLike, Linear, LinearRes, MapNet, Res1d,
                                          ActorNet, GroupNorm1, count_parameters, scene_radius_pairs, stacked_edges)
@@ -223,9 +224,9 @@ class LinearResIO(nn.Module):
 
     def __init__(self, n_in: int, n_out: int) -> None:
         super().__init__()
-        self.linear1, self.linear2 = nn.Linear(n_in, n_out, bias=False), nn.Linear(n_out, n_out, bias=False)
+        self.linear1, self.linear2 = Dense(n_in, n_out, bias=False), Dense(n_out, n_out, bias=False)
         self.norm1, self.norm2 = GroupNorm1(n_out), GroupNorm1(n_out)
-        self.transform = (nn.Sequential(nn.Linear(n_in, n_out, bias=False), GroupNorm1(n_out))
+        self.transform = (nn.Sequential(Dense(n_in, n_out, bias=False), GroupNorm1(n_out))
                           if n_in != n_out else None)
 
     def forward(self, x: Tensor) -> Tensor:
@@ -258,7 +259,7 @@ class GraphAggregation(nn.Module):
         h = self.ctx(x)
         pooled = h.index_select(0, table.reshape(-1)).view(M, table.shape[1], n).amax(dim=1)
         w = self.fuse.linear.weight  # [n, 2n]: columns (cell, pooled); the concatenation applied in two parts
-        y = self.fuse.norm.rows(torch.addmm(x @ w[:, :n].t(), pooled, w[:, n:].t()), relu=True)
+        y = self.fuse.norm.rows(linear(x, w[:, :n]) + linear(pooled, w[:, n:]), relu=True)
         return self.out.norm.rows(self.out.linear(y), relu=True, residual=x)
 
 
@@ -274,9 +275,9 @@ class GraphAtt(nn.Module):
     def __init__(self, n_dst: int, n_src: int) -> None:
         super().__init__()
         self.ctx = Linear(n_src, n_src)
-        self.query = nn.Linear(n_dst, n_dst, bias=False)
-        self.key = nn.Linear(n_src, n_dst, bias=False)
-        self.value = nn.Linear(n_src, n_dst, bias=False)
+        self.query = Dense(n_dst, n_dst, bias=False)
+        self.key = Dense(n_src, n_dst, bias=False)
+        self.value = Dense(n_src, n_dst, bias=False)
         self.out = Linear(n_dst, n_dst, act=False)
         self.ffn = LinearRes(n_dst)
 
@@ -287,10 +288,10 @@ class GraphAtt(nn.Module):
         q = self.query(x)
         if ctx.shape[1] < n_dst:
             # Per pair in the narrower sending width: <q, W_k c> = <W_k^T q, c>, sum a W_v c = W_v sum a c.
-            qk = q @ self.key.weight  # [Nd, n_src]
+            qk = linear(q, self.key.weight.t())  # [Nd, n_src]
             score = (qk.index_select(0, di) * ctx.index_select(0, si)).sum(-1)
             a = segment_softmax(F.leaky_relu(score / math.sqrt(n_dst), 0.1), di, Nd)
-            agg = scatter_sum(a[:, None] * ctx.index_select(0, si), di, Nd) @ self.value.weight.t()
+            agg = linear(scatter_sum(a[:, None] * ctx.index_select(0, si), di, Nd), self.value.weight)
         else:
             k, v = self.key(ctx), self.value(ctx)
             score = (q.index_select(0, di) * k.index_select(0, si)).sum(-1)
@@ -307,8 +308,8 @@ class GoalDecoder(nn.Module):
         super().__init__()
         h = max(n // 2, 1)
         self.conv = Linear(n, h)
-        self.agg = nn.Linear(2 * h, h)
-        self.logit = nn.Linear(h, 1)
+        self.agg = Dense(2 * h, h)
+        self.logit = Dense(h, 1)
 
     def forward(self, f: Tensor, valid: Tensor) -> Tensor:
         """f [B, C, n], valid [B, C] -> logits [B, C] (-inf where not valid)."""
@@ -325,10 +326,10 @@ class GoalClassifier(nn.Module):
 
     def __init__(self, n_actor: int, n_da: int) -> None:
         super().__init__()
-        self.actor = nn.Linear(n_actor, n_da, bias=False)
-        self.pos = nn.Linear(2, n_da)
+        self.actor = Dense(n_actor, n_da, bias=False)
+        self.pos = Dense(2, n_da)
         h1, h2 = max(n_da // 2, 1), max(n_da // 4, 1)
-        self.mlp = nn.Sequential(nn.Linear(n_da, h1), nn.ReLU(), nn.Linear(h1, h2), nn.ReLU(), nn.Linear(h2, 1))
+        self.mlp = nn.Sequential(Dense(n_da, h1), nn.ReLU(), Dense(h1, h2), nn.ReLU(), Dense(h2, 1))
         nn.init.constant_(self.mlp[4].bias, CLS_PRIOR_BIAS)
 
     def embed(self, da: Tensor, xa: Tensor, rel: Tensor) -> Tensor:
@@ -340,8 +341,8 @@ class GoalClassifier(nn.Module):
         layer applied per cell / target / pair and summed (it is linear in e)."""
         first = self.mlp[0]
         w = first.weight  # [h1, n_da]
-        cell = da @ w.t()  # [M, h1]
-        tgt = self.actor(x) @ w.t() + (first.bias + w @ self.pos.bias)  # [B, h1]
+        cell = linear(da, w)  # [M, h1]
+        tgt = linear(self.actor(x), w) + (first.bias + w @ self.pos.bias)  # [B, h1]
         wp = w @ self.pos.weight / COORD_SCALE  # [h1, 2]
         h = torch.addmm(cell.index_select(0, pc) + tgt.index_select(0, pt), rel, wp.t())
         h = F.relu(self.mlp[2](F.relu(h)))
@@ -358,9 +359,9 @@ class EncoderLayer(nn.Module):
         if d % heads:
             raise ValueError(f"width {d} is not a multiple of {heads} heads")
         self.heads, self.dropout = heads, dropout
-        self.in_proj = nn.Linear(d, 3 * d)
-        self.out_proj = nn.Linear(d, d)
-        self.linear1, self.linear2 = nn.Linear(d, ff), nn.Linear(ff, d)
+        self.in_proj = Dense(d, 3 * d)
+        self.out_proj = Dense(d, d)
+        self.linear1, self.linear2 = Dense(d, ff), Dense(ff, d)
         self.norm1, self.norm2 = nn.LayerNorm(d), nn.LayerNorm(d)
 
     def forward(self, x: Tensor, mask: Tensor | None) -> Tensor:
@@ -381,7 +382,7 @@ class GoalGenerator(nn.Module):
     def __init__(self, n_da: int = 32, num_modes: int = 6, heads: int = 2, layers: int = 2, ff: int = 256,
                  dropout: float = 0.1) -> None:
         super().__init__()
-        self.input = nn.Linear(n_da + 3, n_da)
+        self.input = Dense(n_da + 3, n_da)
         self.encoder = nn.ModuleList(EncoderLayer(n_da, heads, ff, dropout) for _ in range(layers))
         self.decoders = nn.ModuleList(GoalDecoder(n_da) for _ in range(num_modes))
 
@@ -404,7 +405,7 @@ class GoalGenerator(nn.Module):
         w1 = torch.cat([d.conv.linear.weight for d in decs])  # [K h, n]
         g1 = torch.stack([d.conv.norm.weight for d in decs])
         b1 = torch.stack([d.conv.norm.bias for d in decs])
-        z = F.layer_norm((f.reshape(B * C, n) @ w1.t()).view(B, C, K, h), (h,))
+        z = F.layer_norm(linear(f.reshape(B * C, n), w1).view(B, C, K, h), (h,))
         z = F.relu(z * g1 + b1)  # [B, C, K, h]
         pooled = z.masked_fill(~valid[:, :, None, None], float("-inf")).amax(dim=1)  # [B, K, h]
         wa = torch.stack([d.agg.weight for d in decs])  # [K, h, 2h]: columns (own, pooled)
@@ -426,7 +427,7 @@ class TrajCompletor(nn.Module):
         super().__init__()
         self.fut_len = fut_len
         self.res = LinearResIO(n_actor + 2, n_actor)
-        self.out = nn.Linear(n_actor, fut_len * 5)
+        self.out = Dense(n_actor, fut_len * 5)
 
     def forward(self, x: Tensor, goal: Tensor) -> Tensor:
         """x [B, n], goal [B, K, 2] relative -> [B, K, F, 5] (mu relative, sigma, rho)."""

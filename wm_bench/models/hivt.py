@@ -55,6 +55,7 @@ from torch import Tensor, nn
 
 from wm_bench.data.scene_batch import SceneGraphBatch, SceneGraphConfig
 from wm_bench.data.types import LaneKind, ObjectType
+from wm_bench.models.cpu_linear import Dense, linear
 from wm_bench.models.graph_ops import (from_frame, radius_pairs, rotation, scatter_sum, scene_pairs,
                                        segment_softmax, temporal_radius_edges, to_frame)
 from wm_bench.models.protocol import Observation, Prediction
@@ -91,8 +92,8 @@ class SingleInputEmbedding(nn.Module):
 
     def __init__(self, cin: int, d: int) -> None:
         super().__init__()
-        self.embed = nn.Sequential(nn.Linear(cin, d), nn.LayerNorm(d), nn.ReLU(inplace=True), nn.Linear(d, d),
-                                   nn.LayerNorm(d), nn.ReLU(inplace=True), nn.Linear(d, d), nn.LayerNorm(d))
+        self.embed = nn.Sequential(Dense(cin, d), nn.LayerNorm(d), nn.ReLU(inplace=True), Dense(d, d),
+                                   nn.LayerNorm(d), nn.ReLU(inplace=True), Dense(d, d), nn.LayerNorm(d))
 
     def forward(self, x: Tensor) -> Tensor:
         return self.embed(x)
@@ -103,9 +104,9 @@ class MultipleInputEmbedding(nn.Module):
 
     def __init__(self, cins: Sequence[int], d: int) -> None:
         super().__init__()
-        self.module_list = nn.ModuleList([nn.Sequential(nn.Linear(c, d), nn.LayerNorm(d), nn.ReLU(inplace=True),
-                                                        nn.Linear(d, d)) for c in cins])
-        self.aggr_embed = nn.Sequential(nn.LayerNorm(d), nn.ReLU(inplace=True), nn.Linear(d, d), nn.LayerNorm(d))
+        self.module_list = nn.ModuleList([nn.Sequential(Dense(c, d), nn.LayerNorm(d), nn.ReLU(inplace=True),
+                                                        Dense(d, d)) for c in cins])
+        self.aggr_embed = nn.Sequential(nn.LayerNorm(d), nn.ReLU(inplace=True), Dense(d, d), nn.LayerNorm(d))
 
     def forward(self, inputs: Sequence[Tensor], categorical: Tensor | None = None) -> Tensor:
         out = self.module_list[0](inputs[0])
@@ -126,17 +127,17 @@ class GatedGraphAttention(nn.Module):
         if d % heads:
             raise ValueError(f"embed_dim {d} is not a multiple of num_heads {heads}")
         self.d, self.heads = d, heads
-        self.lin_q = nn.Linear(d, d)
-        self.lin_self = nn.Linear(d, d)
-        self.lin_ih = nn.Linear(d, d)
-        self.lin_hh = nn.Linear(d, d)
-        self.out_proj = nn.Linear(d, d)
+        self.lin_q = Dense(d, d)
+        self.lin_self = Dense(d, d)
+        self.lin_ih = Dense(d, d)
+        self.lin_hh = Dense(d, d)
+        self.out_proj = Dense(d, d)
         self.attn_drop = nn.Dropout(dropout)
         self.proj_drop = nn.Dropout(dropout)
         self.norm1 = nn.LayerNorm(d)
         self.norm2 = nn.LayerNorm(d)
-        self.mlp = nn.Sequential(nn.Linear(d, 4 * d), nn.ReLU(inplace=True), nn.Dropout(dropout),
-                                 nn.Linear(4 * d, d), nn.Dropout(dropout))
+        self.mlp = nn.Sequential(Dense(d, 4 * d), nn.ReLU(inplace=True), nn.Dropout(dropout),
+                                 Dense(4 * d, d), nn.Dropout(dropout))
 
     def attend(self, xn: Tensor, key: Tensor, value: Tensor, dst: Tensor) -> Tensor:
         """Gated attention update of the (normalised) destinations xn [N, D] from edge keys / values
@@ -156,7 +157,7 @@ class GatedGraphAttention(nn.Module):
 
 def _kv(lin_k: nn.Linear, lin_v: nn.Linear, x: Tensor) -> tuple[Tensor, Tensor]:
     """lin_k(x), lin_v(x) as one matmul (the edges are the hot path)."""
-    kv = F.linear(x, torch.cat([lin_k.weight, lin_v.weight]), torch.cat([lin_k.bias, lin_v.bias]))
+    kv = linear(x, torch.cat([lin_k.weight, lin_v.weight]), torch.cat([lin_k.bias, lin_v.bias]))
     return kv.chunk(2, dim=-1)
 
 
@@ -167,8 +168,8 @@ class AAEncoder(GatedGraphAttention):
         super().__init__(d, heads, dropout)
         self.center_embed = SingleInputEmbedding(2, d)
         self.nbr_embed = MultipleInputEmbedding([2, 2], d)
-        self.lin_k = nn.Linear(d, d)
-        self.lin_v = nn.Linear(d, d)
+        self.lin_k = Dense(d, d)
+        self.lin_v = Dense(d, d)
         self.bos_token = _table(steps, d)
         self.type_embed = _table(num_types, d) if num_types else None
 
@@ -196,8 +197,8 @@ class TemporalEncoderLayer(nn.Module):
     def __init__(self, d: int, heads: int, dropout: float) -> None:
         super().__init__()
         self.self_attn = nn.MultiheadAttention(d, heads, dropout=dropout, batch_first=True)
-        self.linear1 = nn.Linear(d, 4 * d)
-        self.linear2 = nn.Linear(4 * d, d)
+        self.linear1 = Dense(d, 4 * d)
+        self.linear2 = Dense(4 * d, d)
         self.norm1 = nn.LayerNorm(d)
         self.norm2 = nn.LayerNorm(d)
         self.dropout = nn.Dropout(dropout)
@@ -238,8 +239,8 @@ class ALEncoder(GatedGraphAttention):
     def __init__(self, d: int, heads: int, dropout: float, lane_kinds: int = 0) -> None:
         super().__init__(d, heads, dropout)
         self.lane_embed = MultipleInputEmbedding([2, 2], d)
-        self.lin_k = nn.Linear(d, d)
-        self.lin_v = nn.Linear(d, d)
+        self.lin_k = Dense(d, d)
+        self.lin_v = Dense(d, d)
         self.is_intersection_embed = _table(2, d)
         self.turn_direction_embed = _table(NUM_TURNS, d)
         self.traffic_control_embed = _table(2, d)
@@ -269,10 +270,10 @@ class GlobalInteractorLayer(GatedGraphAttention):
 
     def __init__(self, d: int, heads: int, dropout: float) -> None:
         super().__init__(d, heads, dropout)
-        self.lin_k_node = nn.Linear(d, d)
-        self.lin_k_edge = nn.Linear(d, d)
-        self.lin_v_node = nn.Linear(d, d)
-        self.lin_v_edge = nn.Linear(d, d)
+        self.lin_k_node = Dense(d, d)
+        self.lin_k_edge = Dense(d, d)
+        self.lin_v_node = Dense(d, d)
+        self.lin_v_edge = Dense(d, d)
 
     def forward(self, x: Tensor, edge: Tensor, src: Tensor, dst: Tensor) -> Tensor:
         xn = self.norm1(x)
@@ -290,7 +291,7 @@ class GlobalInteractor(nn.Module):
         self.global_interactor_layers = nn.ModuleList([GlobalInteractorLayer(d, heads, dropout)
                                                        for _ in range(layers)])
         self.norm = nn.LayerNorm(d)
-        self.multihead_proj = nn.Linear(d, modes * d)
+        self.multihead_proj = Dense(d, modes * d)
 
     def forward(self, x: Tensor, pose: Tensor, rot: Tensor, src: Tensor, dst: Tensor) -> Tensor:
         """x [A, D] local embeddings, pose [A, 3], rot [A, 2, 2], pairs (src, dst) -> [A, K, D]."""
@@ -309,11 +310,11 @@ class MLPDecoder(nn.Module):
     def __init__(self, d: int, steps: int, modes: int, min_scale: float) -> None:
         super().__init__()
         self.steps, self.modes, self.min_scale = steps, modes, min_scale
-        self.aggr_embed = nn.Sequential(nn.Linear(2 * d, d), nn.LayerNorm(d), nn.ReLU(inplace=True))
-        self.loc = nn.Sequential(nn.Linear(d, d), nn.LayerNorm(d), nn.ReLU(inplace=True), nn.Linear(d, 2 * steps))
-        self.scale = nn.Sequential(nn.Linear(d, d), nn.LayerNorm(d), nn.ReLU(inplace=True), nn.Linear(d, 2 * steps))
-        self.pi = nn.Sequential(nn.Linear(2 * d, d), nn.LayerNorm(d), nn.ReLU(inplace=True), nn.Linear(d, d),
-                                nn.LayerNorm(d), nn.ReLU(inplace=True), nn.Linear(d, 1))
+        self.aggr_embed = nn.Sequential(Dense(2 * d, d), nn.LayerNorm(d), nn.ReLU(inplace=True))
+        self.loc = nn.Sequential(Dense(d, d), nn.LayerNorm(d), nn.ReLU(inplace=True), Dense(d, 2 * steps))
+        self.scale = nn.Sequential(Dense(d, d), nn.LayerNorm(d), nn.ReLU(inplace=True), Dense(d, 2 * steps))
+        self.pi = nn.Sequential(Dense(2 * d, d), nn.LayerNorm(d), nn.ReLU(inplace=True), Dense(d, d),
+                                nn.LayerNorm(d), nn.ReLU(inplace=True), Dense(d, 1))
 
     def forward(self, local: Tensor, glob: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """local [A, D], glob [A, K, D] -> loc, scale [A, K, F, 2] (agent frames), logits [A, K]."""

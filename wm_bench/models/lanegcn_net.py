@@ -54,6 +54,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from wm_bench.models.cpu_linear import Dense, linear
 from wm_bench.models.norm_kernels import layer_norm_rows
 
 # The official config: distances (m) of the fusion blocks and the PredLoss constants.
@@ -178,7 +179,7 @@ class Linear(nn.Module):
 
     def __init__(self, n_in: int, n_out: int, act: bool = True) -> None:
         super().__init__()
-        self.linear, self.norm, self.act = nn.Linear(n_in, n_out, bias=False), _gn(n_out), act
+        self.linear, self.norm, self.act = Dense(n_in, n_out, bias=False), _gn(n_out), act
 
     def forward(self, x: Tensor) -> Tensor:
         return self.norm.rows(self.linear(x), relu=self.act)
@@ -189,7 +190,7 @@ class LinearRes(nn.Module):
 
     def __init__(self, n: int) -> None:
         super().__init__()
-        self.linear1, self.linear2 = nn.Linear(n, n, bias=False), nn.Linear(n, n, bias=False)
+        self.linear1, self.linear2 = Dense(n, n, bias=False), Dense(n, n, bias=False)
         self.norm1, self.norm2 = _gn(n), _gn(n)
 
     def forward(self, x: Tensor) -> Tensor:
@@ -268,17 +269,18 @@ class LaneConv(nn.Module):
         super().__init__()
         self.num_scales = num_scales
         self.keys = ["ctr"] + [f"{d}{k}" for k in range(num_scales) for d in ("pre", "suc")] + ["left", "right"]
-        fuse: dict[str, nn.ModuleList] = {key: nn.ModuleList(nn.Linear(n, n, bias=False) for _ in range(layers))
+        fuse: dict[str, nn.ModuleList] = {key: nn.ModuleList(Dense(n, n, bias=False) for _ in range(layers))
                                           for key in self.keys}
         fuse["norm"] = nn.ModuleList(_gn(n) for _ in range(layers))
         fuse["ctr2"] = nn.ModuleList(Linear(n, n, act=False) for _ in range(layers))
         self.fuse = nn.ModuleDict(fuse)
 
     def stacked_weight(self, i: int, rows_first: bool = False) -> Tensor:
-        """Layer i's matrices stacked: [(1 + sets) C_out, C_in] (`x @ w.t()` gives every block), or with
-        `rows_first` [(1 + sets) C_in, C_out] (``z @ w`` for z [M, (1 + sets) C_in] of per-set sums)."""
+        """Layer i's matrices stacked: [(1 + sets) C_out, C_in] (``linear(x, w)`` gives every block), or
+        with `rows_first` side by side, [C_out, (1 + sets) C_in] (``linear(z, w)`` for z [M, (1 + sets) C_in]
+        of per-set sums)."""
         ws = [self.fuse[key][i].weight for key in self.keys]
-        return torch.cat([w.t() for w in ws]) if rows_first else torch.cat(ws)
+        return torch.cat(ws, 1 if rows_first else 0)
 
     def forward(self, x: Tensor, edges: LaneEdges, keep: Tensor | None = None) -> Tensor:
         """x [N, C] -> [N, C], or [len(keep), C] for the rows of `keep` (class doc)."""
@@ -297,7 +299,7 @@ class LaneConv(nn.Module):
         for i in range(layers):
             rows = plan[i]
             if rows is None:  # every node: transform, then aggregate
-                y = x @ self.stacked_weight(i).t()  # [N, (1 + sets) C]: block 0 W_ctr x, block 1 + s W_s x
+                y = linear(x, self.stacked_weight(i))  # [N, (1 + sets) C]: block 0 W_ctr x, block 1 + s W_s x
                 flat = y.view(N * len(self.keys), C)
                 if csr is not None and csr.dtype == flat.dtype:  # not under autocast (bfloat16 rows)
                     temp = y[:, :C] + csr @ flat
@@ -306,7 +308,7 @@ class LaneConv(nn.Module):
                 res = x
             else:  # the rows the next layers read: aggregate, then transform
                 gather, local = _row_sums(edges, rows, rows_in, N, x.dtype)
-                temp = (gather @ x).view(rows.shape[0], len(self.keys) * C) @ self.stacked_weight(i, True)
+                temp = linear((gather @ x).view(rows.shape[0], len(self.keys) * C), self.stacked_weight(i, True))
                 res = x[local]
             x = self.fuse["norm"][i].rows(temp, relu=True)
             ctr2 = self.fuse["ctr2"][i]
@@ -370,8 +372,8 @@ class MapNet(nn.Module):
 
     def __init__(self, n_map: int = 128, num_scales: int = 6, layers: int = 4) -> None:
         super().__init__()
-        self.input = nn.Sequential(nn.Linear(2, n_map), nn.ReLU(), Linear(n_map, n_map, act=False))
-        self.seg = nn.Sequential(nn.Linear(2, n_map), nn.ReLU(), Linear(n_map, n_map, act=False))
+        self.input = nn.Sequential(Dense(2, n_map), nn.ReLU(), Linear(n_map, n_map, act=False))
+        self.seg = nn.Sequential(Dense(2, n_map), nn.ReLU(), Linear(n_map, n_map, act=False))
         self.conv = LaneConv(n_map, num_scales, layers)
 
     def forward(self, ctrs: Tensor, feats: Tensor, edges: LaneEdges) -> Tensor:
@@ -387,10 +389,10 @@ class Att(nn.Module):
 
     def __init__(self, n_agt: int, n_ctx: int) -> None:
         super().__init__()
-        self.dist = nn.Sequential(nn.Linear(2, n_ctx), nn.ReLU(), Linear(n_ctx, n_ctx))
+        self.dist = nn.Sequential(Dense(2, n_ctx), nn.ReLU(), Linear(n_ctx, n_ctx))
         self.query = Linear(n_agt, n_ctx)
-        self.ctx = nn.Sequential(Linear(3 * n_ctx, n_agt), nn.Linear(n_agt, n_agt, bias=False))
-        self.agt = nn.Linear(n_agt, n_agt, bias=False)
+        self.ctx = nn.Sequential(Linear(3 * n_ctx, n_agt), Dense(n_agt, n_agt, bias=False))
+        self.agt = Dense(n_agt, n_agt, bias=False)
         self.norm = _gn(n_agt)
         self.linear = Linear(n_agt, n_agt, act=False)
 
@@ -402,16 +404,16 @@ class Att(nn.Module):
             first, out_lin = self.ctx[0], self.ctx[1]
             w = first.linear.weight  # [n_agt, 3 n_ctx]: columns (dist, query, ctx)
             d = self.dist(agt_ctrs[hi] - ctx_ctrs[wi])
-            wq, wc = w[:, n_ctx:2 * n_ctx].t(), w[:, 2 * n_ctx:].t()
-            h = d @ w[:, :n_ctx].t()
+            wq, wc = w[:, n_ctx:2 * n_ctx], w[:, 2 * n_ctx:]
+            h = linear(d, w[:, :n_ctx])
             if agts.device.type == "cpu" and not torch.is_grad_enabled():
                 # Inference: the query and context parts only for the rows that have pairs
                 # (`unique` would cost a device sync per block on a GPU, and gains nothing in training).
                 qi, q_at = torch.unique(hi, return_inverse=True)
                 ci, c_at = torch.unique(wi, return_inverse=True)
-                h = h + (self.query(agts[qi]) @ wq)[q_at] + (ctx[ci] @ wc)[c_at]
+                h = h + linear(self.query(agts[qi]), wq)[q_at] + linear(ctx[ci], wc)[c_at]
             else:
-                h = h + (self.query(agts) @ wq)[hi] + (ctx @ wc)[wi]
+                h = h + linear(self.query(agts), wq)[hi] + linear(ctx, wc)[wi]
             msg = out_lin(first.norm.rows(h, relu=True))
             out = out.index_add(0, hi, msg)
         out = self.norm.rows(out, relu=True)
@@ -423,7 +425,7 @@ class AttDest(nn.Module):
 
     def __init__(self, n_agt: int) -> None:
         super().__init__()
-        self.dist = nn.Sequential(nn.Linear(2, n_agt), nn.ReLU(), Linear(n_agt, n_agt))
+        self.dist = nn.Sequential(Dense(2, n_agt), nn.ReLU(), Linear(n_agt, n_agt))
         self.agt = Linear(2 * n_agt, n_agt)
 
     def forward(self, agts: Tensor, agt_ctrs: Tensor, dest: Tensor) -> Tensor:
@@ -440,10 +442,10 @@ class PredNet(nn.Module):
     def __init__(self, n_actor: int = 128, num_modes: int = 6, fut_len: int = 30) -> None:
         super().__init__()
         self.fut_len = fut_len
-        self.pred = nn.ModuleList(nn.Sequential(LinearRes(n_actor), nn.Linear(n_actor, 2 * fut_len))
+        self.pred = nn.ModuleList(nn.Sequential(LinearRes(n_actor), Dense(n_actor, 2 * fut_len))
                                   for _ in range(num_modes))
         self.att_dest = AttDest(n_actor)
-        self.cls = nn.Sequential(LinearRes(n_actor), nn.Linear(n_actor, 1))
+        self.cls = nn.Sequential(LinearRes(n_actor), Dense(n_actor, 1))
 
     def forward(self, actors: Tensor, actor_ctrs: Tensor) -> tuple[Tensor, Tensor]:
         A = actors.shape[0]
