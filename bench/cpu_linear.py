@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import random
 import sys
 import time
@@ -134,12 +133,13 @@ def main() -> int:
 
     torch.set_num_threads(1)
     retain_freed_memory()
-    res = {"machine": platform.platform(), "processor": platform.processor(), "torch": torch.__version__,
-           "cpu_capability": torch.backends.cpu.get_cpu_capability(), "min_work": cl.MIN_WORK,
-           "products": products(args.repeats), "varying_rows_mean_ms": varying_rows(),
+    from _machine import machine
+
+    res = {"machine": machine(torch=torch.__version__, cpu_capability=torch.backends.cpu.get_cpu_capability()),
+           "min_work": cl.MIN_WORK, "products": products(args.repeats), "varying_rows_mean_ms": varying_rows(),
            "whole_calls": whole_calls(args.models, args.blocks) if args.models else []}
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(res, indent=2))
+    args.out.write_text(json.dumps(res, indent=2) + "\n")
     print(f"written {args.out}")
     return 0
 
