@@ -1,14 +1,15 @@
 """Dense layers at CPU inference through oneDNN's float32 GEMM where it is the faster one.
 
 Why: torch sends a float32 ``F.linear`` / ``@`` on the CPU to MKL, and MKL runs its AVX2 code on
-AMD processors. On this project's AMD EPYC (Zen 5, AVX-512) hosts, one thread, MKL reached 67-87
-GFLOP/s and oneDNN's AVX-512 kernel (``torch.ops.mkldnn._linear_pointwise``, the op inductor emits
+AMD processors. On an AMD EPYC of the Zen 5 family (AVX-512; 2026-12-24), one thread, MKL
+reached 67-87 GFLOP/s and oneDNN's AVX-512 kernel (``torch.ops.mkldnn._linear_pointwise``, the op inductor emits
 for CPU linears) 160: LaneGCN's stacked LaneConv product [800, 128] x [128, 1920] took 5.1-5.9 ms
 against 2.4, and [800, 128] x [128, 128] 0.34 against 0.18 ms (`bench/cpu_linear.py`). oneDNN costs
 about 20 us a call to set up, so small products stay on MKL: below `MIN_WORK` multiply-adds
 (rows x out x in) MKL was as fast or faster (64 x 128 x 128: 29 against 30 us; 128 x 128 x 128:
 52 against 42). Both are float32 with float32 accumulation; the sums are grouped differently, so
-results differ in the last bits (0 to 2e-4 on sums of 1,920 products of order-1 terms).
+results differ in the last bits (0 to 2e-4 on sums of 1,920 products of order-1 terms). On an AVX2
+host, where MKL runs at the core's peak, oneDNN should gain little; that was not measured.
 
 Two traps, both measured: a weight that is a strided view (a column block of a wider matrix) sends
 oneDNN down a reorder path that took 393 ms for a 128 x 128 block, so `linear` passes contiguous

@@ -39,7 +39,9 @@ Where this departs from the official code, on purpose:
   GroupNorm(1) on [N, C] rows runs as the LayerNorm it equals;
 - at inference on the CPU, M2M computes only the node rows M2A reads, and the rows they depend on
   (`LaneConv`'s `keep`: its last layer runs on about a third of the crop's nodes): the actors'
-  outputs are the same, the other nodes' M2M features are never formed.
+  outputs are the same, the other nodes' M2M features are never formed;
+- at inference on the CPU the dense products run through `wm_bench.models.cpu_linear` (oneDNN's
+  float32 GEMM where it is the faster one; the same sums in another order).
 
 A = actors, T = history steps, S = scenes, N = lane nodes, P = pairs, K = modes, F = future steps.
 """
