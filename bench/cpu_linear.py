@@ -95,7 +95,7 @@ def whole_calls(names: list[str], blocks: int) -> list[dict]:
 
     from wm_bench.models.profile import build_for_timing, scene_observation, time_calls
 
-    rows = []
+    rows, was = [], cl.ENABLED
     for name in names:
         model, _ = build_for_timing(model_config(name, ()), ckpt=None, stored=1000)
         obs = scene_observation(ROWS, model.obs_len, model.fut_len, model.frame_dt, seed=0)
@@ -106,7 +106,7 @@ def whole_calls(names: list[str], blocks: int) -> list[dict]:
                 cl.ENABLED = flag
                 times[flag].append(time_calls(model, obs, 10, 2) * 1e3)
                 preds[flag] = np.asarray(model.predict(obs).trajectories)
-        cl.ENABLED = cl._OP is not None
+        cl.ENABLED = was
         on, off = np.concatenate(times[True]), np.concatenate(times[False])
         row = {"model": name, "onednn_p25_ms": float(np.percentile(on, 25)), "onednn_p50_ms": float(np.median(on)),
                "torch_p25_ms": float(np.percentile(off, 25)), "torch_p50_ms": float(np.median(off)),

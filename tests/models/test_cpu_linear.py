@@ -14,7 +14,8 @@ needs_onednn = pytest.mark.skipif(cl._OP is None, reason="this torch build has n
 
 @pytest.fixture
 def spy(monkeypatch):
-    """Counts the calls that reach oneDNN (the routing enabled, whatever the environment says)."""
+    """Counts the calls that reach oneDNN (the routing enabled where the build has the op, whatever
+    the environment says)."""
     calls = []
     op = cl._OP
 
@@ -23,7 +24,7 @@ def spy(monkeypatch):
         return op(*args)
 
     monkeypatch.setattr(cl, "_OP", counted)
-    monkeypatch.setattr(cl, "ENABLED", True)
+    monkeypatch.setattr(cl, "ENABLED", op is not None)
     return calls
 
 
@@ -36,7 +37,7 @@ def test_row_bucket_pads_by_at_most_an_eighth_with_eight_sizes_an_octave():
 
 
 @needs_onednn
-@pytest.mark.parametrize("rows", [800, 801, 1000, 3])
+@pytest.mark.parametrize("rows", [800, 801, 832, 1000, 3])  # 832: a bucket, no padding
 def test_linear_matches_torch_on_strided_weights_and_padded_rows(spy, rows):
     g = torch.Generator().manual_seed(0)
     wide = torch.randn(128, 3 * 128, generator=g)
@@ -64,13 +65,17 @@ def test_linear_keeps_leading_dimensions(spy):
 
 
 @needs_onednn
-def test_a_row_does_not_depend_on_the_padding(spy):
-    x = torch.randn(900, 128)
+def test_padding_rows_never_reach_the_result(spy):
+    """833 rows are padded with zeros to 896; the same rows followed by 63 rows of NaN (896, no
+    padding) run the same kernel: the first 833 rows agree bit for bit and hold no NaN."""
+    x = torch.randn(833, 128)
     w = torch.randn(256, 128)
     with torch.inference_mode():
-        whole = linear(x, w)  # 900 rows padded to 960
-        part = linear(x[:833], w)  # 833 rows padded to 896
-    torch.testing.assert_close(part, whole[:833], rtol=0, atol=0)
+        padded = linear(x, w)
+        junk = linear(torch.cat([x, torch.full((63, 128), float("nan"))]), w)
+    assert spy == [(896, 128), (896, 128)]
+    assert not padded.isnan().any()
+    torch.testing.assert_close(padded, junk[:833], rtol=0, atol=0)
 
 
 def test_training_small_products_and_other_dtypes_stay_on_torch(spy):
@@ -78,14 +83,30 @@ def test_training_small_products_and_other_dtypes_stay_on_torch(spy):
     w = torch.randn(128, 128)
     assert not onednn_applies(x, w)  # grad mode is on
     with torch.no_grad():
-        assert onednn_applies(x, w) == (cl._OP is not None)
         assert not onednn_applies(x[:8], w)  # 8 x 128 x 128 < MIN_WORK
+        assert not onednn_applies(x, w[0])  # a 1-D weight: F.linear's case
         assert not onednn_applies(x.double(), w.double())
         with torch.autocast("cpu", dtype=torch.bfloat16):
             assert not onednn_applies(x, w)
     layer = Dense(128, 128)
     layer(x).square().sum().backward()  # autograd through torch's F.linear
     assert layer.weight.grad is not None and not spy
+
+
+@needs_onednn
+def test_enabled_where_it_applies(spy):
+    x, w = torch.randn(800, 128), torch.randn(128, 128)
+    with torch.no_grad():
+        assert onednn_applies(x, w)
+    with torch.inference_mode():
+        assert onednn_applies(x, w)
+        Dense(128, 128)(x)
+    assert spy == [(832, 128)]  # the module's forward took oneDNN
+
+
+def test_the_environment_switch():
+    assert cl.enabled_by({}) and cl.enabled_by({"WM_BENCH_ONEDNN_LINEAR": "1"})
+    assert not cl.enabled_by({"WM_BENCH_ONEDNN_LINEAR": "0"}) and not cl.enabled_by({"WM_BENCH_ONEDNN_LINEAR": " 0 "})
 
 
 def test_disabled_routing_stays_on_torch(spy, monkeypatch):
@@ -101,7 +122,7 @@ def test_a_width_mismatch_names_both_shapes(spy):
         linear(torch.randn(800, 128), torch.randn(64, 96))
 
 
-def test_dense_loads_a_linear_state_dict_and_computes_the_same():
+def test_dense_loads_a_linear_state_dict_and_computes_the_same(spy):
     ref = torch.nn.Linear(128, 64)
     dense = Dense(128, 64)
     dense.load_state_dict(ref.state_dict())
@@ -109,3 +130,4 @@ def test_dense_loads_a_linear_state_dict_and_computes_the_same():
     with torch.inference_mode():
         torch.testing.assert_close(dense(x), ref(x), rtol=1e-5, atol=1e-4)
     assert isinstance(dense, torch.nn.Linear)  # init rules written for nn.Linear still apply
+    assert len(spy) == (1 if cl._OP is not None else 0)  # the comparison ran oneDNN against MKL

@@ -3,8 +3,9 @@
 Why: torch sends a float32 ``F.linear`` / ``@`` on the CPU to MKL, and MKL runs its AVX2 code on
 AMD processors. On an AMD EPYC of the Zen 5 family (AVX-512; 2026-12-24), one thread, MKL
 reached 67-87 GFLOP/s and oneDNN's AVX-512 kernel (``torch.ops.mkldnn._linear_pointwise``, the op inductor emits
-for CPU linears) 160: LaneGCN's stacked LaneConv product [800, 128] x [128, 1920] took 5.1-5.9 ms
-against 2.4, and [800, 128] x [128, 128] 0.34 against 0.18 ms (`bench/cpu_linear.py`). oneDNN costs
+for CPU linears) 160: LaneGCN's stacked LaneConv product [800, 128] x [128, 1920] took 6.0 ms
+against 2.4, and [800, 128] x [128, 128] 0.33 against 0.17 ms (`bench/cpu_linear.py`, docs/models.md
+"Products on oneDNN", the figures of one run there). oneDNN costs
 about 20 us a call to set up, so small products stay on MKL: below `MIN_WORK` multiply-adds
 (rows x out x in) MKL was as fast or faster (64 x 128 x 128: 29 against 30 us; 128 x 128 x 128:
 52 against 42). Both are float32 with float32 accumulation; the sums are grouped differently, so
@@ -13,14 +14,16 @@ host, where MKL runs at the core's peak, oneDNN should gain little; that was not
 
 Two traps, both measured: a weight that is a strided view (a column block of a wider matrix) sends
 oneDNN down a reorder path that took 393 ms for a 128 x 128 block, so `linear` passes contiguous
-weights; and oneDNN builds its kernel for each new row count (0.5-0.8 ms the first time), which a
+weights; and oneDNN builds its kernel for each new row count (0.5-0.8 ms the first time in one run,
+about 6 ms in another), which a
 closed loop, whose scenes differ call to call, would pay in every call. So the rows are padded up to
 one of eight sizes per octave (`row_bucket`, at most 1/8 more rows): over 300 products of 600-1,000
-random rows [R, 128] x [128, 1920] took 2.19 ms on average padded, 2.66 unpadded, 5.02 on MKL.
+random rows [R, 128] x [128, 1920] took 3.5 ms on average padded, 4.2 unpadded, 8.4 on MKL.
 
 Only where nothing needs a gradient and no autocast is on (the op has no autograd formula and
 would bypass autocast's casts): training keeps torch's ``F.linear``. ``WM_BENCH_ONEDNN_LINEAR=0``
-in the environment turns the routing off (`ENABLED`), to compare or where a build's oneDNN is slow.
+in the environment turns the routing off (`ENABLED`), to compare or where a build's oneDNN is slow;
+torch's own ``torch.backends.mkldnn.flags(enabled=False)`` does not (it governs torch's own uses).
 
 Shapes: R rows, K inputs, N outputs.
 """
@@ -28,6 +31,7 @@ Shapes: R rows, K inputs, N outputs.
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 
 import torch
 import torch.nn.functional as F
@@ -44,14 +48,19 @@ def _find_op():
         return None
 
 
+def enabled_by(environ: Mapping[str, str]) -> bool:
+    """Whether the environment lets `linear` use oneDNN: anything but ``WM_BENCH_ONEDNN_LINEAR=0``."""
+    return environ.get("WM_BENCH_ONEDNN_LINEAR", "1").strip() != "0"
+
+
 _OP = _find_op()
-ENABLED = _OP is not None and os.environ.get("WM_BENCH_ONEDNN_LINEAR", "1") != "0"
+ENABLED = _OP is not None and enabled_by(os.environ)
 
 
 def onednn_applies(x: Tensor, weight: Tensor) -> bool:
     """Whether `linear` takes oneDNN for x [..., K] and weight [N, K]: enabled, float32 CPU tensors,
-    no autograd, no autocast, and at least `MIN_WORK` multiply-adds."""
-    if not ENABLED or torch.is_grad_enabled() or x.device.type != "cpu":
+    a 2-D weight, no autograd, no autocast, and at least `MIN_WORK` multiply-adds."""
+    if not ENABLED or torch.is_grad_enabled() or x.device.type != "cpu" or weight.dim() != 2:
         return False
     if x.dtype != torch.float32 or weight.dtype != torch.float32 or torch.is_autocast_enabled("cpu"):
         return False
@@ -73,7 +82,7 @@ def linear(x: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
     if not onednn_applies(x, weight):
         return F.linear(x, weight, bias)
     K = x.shape[-1]
-    if weight.dim() != 2 or weight.shape[1] != K:  # the op's own message names no shapes
+    if weight.shape[1] != K:  # the op's own message names no shapes
         raise ValueError(f"linear: input {tuple(x.shape)} has {K} features, weight {tuple(weight.shape)} "
                          f"takes {weight.shape[-1]}")
     lead = x.shape[:-1]
