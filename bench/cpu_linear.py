@@ -16,6 +16,7 @@ each and the largest difference of the predicted positions. Writes bench/results
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import random
 import sys
@@ -52,6 +53,18 @@ def median_us(f, repeats: int) -> float:
     return float(np.median(ts)) * 1e6
 
 
+@contextlib.contextmanager
+def routing(on: bool):
+    """`cpu_linear`'s switch set to `on` inside the block: the bench times both ways, whatever the
+    environment says."""
+    was = cl.ENABLED
+    cl.ENABLED = on
+    try:
+        yield
+    finally:
+        cl.ENABLED = was
+
+
 def products(repeats: int) -> list[dict]:
     rows = []
     with torch.inference_mode():
@@ -72,7 +85,7 @@ def varying_rows(count: int = 300) -> dict:
     sizes = [rng.randint(600, 1000) for _ in range(count)]
     w = torch.randn(1920, 128)
     out = {}
-    with torch.inference_mode():
+    with torch.inference_mode(), routing(True):
         for how in ("mkl", "onednn_unpadded", "onednn_padded"):
             ts = []
             for r in sizes:
@@ -95,7 +108,7 @@ def whole_calls(names: list[str], blocks: int) -> list[dict]:
 
     from wm_bench.models.profile import build_for_timing, scene_observation, time_calls
 
-    rows, was = [], cl.ENABLED
+    rows = []
     for name in names:
         model, _ = build_for_timing(model_config(name, ()), ckpt=None, stored=1000)
         obs = scene_observation(ROWS, model.obs_len, model.fut_len, model.frame_dt, seed=0)
@@ -103,10 +116,9 @@ def whole_calls(names: list[str], blocks: int) -> list[dict]:
         preds = {}
         for b in range(blocks):
             for flag in ((True, False) if b % 2 == 0 else (False, True)):
-                cl.ENABLED = flag
-                times[flag].append(time_calls(model, obs, 10, 2) * 1e3)
-                preds[flag] = np.asarray(model.predict(obs).trajectories)
-        cl.ENABLED = was
+                with routing(flag):
+                    times[flag].append(time_calls(model, obs, 10, 2) * 1e3)
+                    preds[flag] = np.asarray(model.predict(obs).trajectories)
         on, off = np.concatenate(times[True]), np.concatenate(times[False])
         row = {"model": name, "onednn_p25_ms": float(np.percentile(on, 25)), "onednn_p50_ms": float(np.median(on)),
                "torch_p25_ms": float(np.percentile(off, 25)), "torch_p50_ms": float(np.median(off)),

@@ -2,10 +2,10 @@
 
 Why: torch sends a float32 ``F.linear`` / ``@`` on the CPU to MKL, and MKL runs its AVX2 code on
 AMD processors. On an AMD EPYC of the Zen 5 family (AVX-512; 2026-12-24), one thread, MKL
-reached 67-87 GFLOP/s and oneDNN's AVX-512 kernel (``torch.ops.mkldnn._linear_pointwise``, the op inductor emits
-for CPU linears) 160: LaneGCN's stacked LaneConv product [800, 128] x [128, 1920] took 6.0 ms
-against 2.4, and [800, 128] x [128, 128] 0.33 against 0.17 ms (`bench/cpu_linear.py`, docs/models.md
-"Products on oneDNN", the figures of one run there). oneDNN costs
+reached 67-87 GFLOP/s and oneDNN's AVX-512 kernel (``torch.ops.mkldnn._linear_pointwise``, the
+op inductor emits for CPU linears) 160: LaneGCN's stacked LaneConv product [800, 128] x
+[128, 1920] took 6.0 ms against 2.4, and [800, 128] x [128, 128] 0.33 against 0.17 ms
+(`bench/cpu_linear.py`; docs/models.md "Products on oneDNN" has that run's figures). oneDNN costs
 about 20 us a call to set up, so small products stay on MKL: below `MIN_WORK` multiply-adds
 (rows x out x in) MKL was as fast or faster (64 x 128 x 128: 29 against 30 us; 128 x 128 x 128:
 52 against 42). Both are float32 with float32 accumulation; the sums are grouped differently, so
@@ -14,11 +14,10 @@ host, where MKL runs at the core's peak, oneDNN should gain little; that was not
 
 Two traps, both measured: a weight that is a strided view (a column block of a wider matrix) sends
 oneDNN down a reorder path that took 393 ms for a 128 x 128 block, so `linear` passes contiguous
-weights; and oneDNN builds its kernel for each new row count (0.5-0.8 ms the first time in one run,
-about 6 ms in another), which a
-closed loop, whose scenes differ call to call, would pay in every call. So the rows are padded up to
-one of eight sizes per octave (`row_bucket`, at most 1/8 more rows): over 300 products of 600-1,000
-random rows [R, 128] x [128, 1920] took 3.5 ms on average padded, 4.2 unpadded, 8.4 on MKL.
+weights; and oneDNN builds its kernel for each new row count (0.5-0.8 ms the first time in one
+run, about 6 ms in another), which a closed loop, whose scenes differ call to call, would pay in
+every call. So the rows are padded with zeros up to one of eight sizes per octave (`row_bucket`,
+at most 1/8 more rows): over 300 products of 600-1,000 random rows [R, 128] x [128, 1920] took 3.5 ms on average padded, 4.2 unpadded, 8.4 on MKL.
 
 Only where nothing needs a gradient and no autocast is on (the op has no autograd formula and
 would bypass autocast's casts): training keeps torch's ``F.linear``. ``WM_BENCH_ONEDNN_LINEAR=0``
@@ -37,7 +36,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-# Multiply-adds of one product above which oneDNN was the faster (class doc; 2**21).
+# Multiply-adds of one product from which oneDNN was the faster (module doc; 2**21).
 MIN_WORK = 1 << 21
 
 
@@ -89,10 +88,7 @@ def linear(x: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
     x2 = x.reshape(-1, K)
     R, Rb = x2.shape[0], row_bucket(x2.shape[0])
     if Rb != R:
-        padded = x2.new_empty((Rb, K))
-        padded[:R] = x2
-        padded[R:] = 0
-        x2 = padded
+        x2 = F.pad(x2, (0, 0, 0, Rb - R))  # zero rows at the end
     out = _OP(x2, weight.contiguous(), None if bias is None else bias.contiguous(), "none", [], "")
     return out[:R].view(*lead, weight.shape[0])
 
