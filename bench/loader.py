@@ -17,8 +17,9 @@ Both must give equal batches on a spot check before anything is timed.
 Usage: ``python bench/loader.py [--scenarios 200] [--epochs 3] [--out bench/results/loader.json]``
 
 With ``--store DIR`` it measures a real store instead (`loader_store.py`): index build and read
-time, the plain and the two-level shuffle with 0 and 2 workers, and peak memory, also on a
-sub-store of every ``--fraction``-th shard (``--out`` defaults to bench/results/loader_store.json).
+time, the plain and the two-level shuffle with 0 and 2 workers (``--pairs`` alternating pairs;
+``--batches 0`` times whole epochs), and peak memory, also on a sub-store of every
+``--fraction``-th shard (``--out`` defaults to bench/results/loader_store.json).
 """
 
 from __future__ import annotations
@@ -191,7 +192,8 @@ def main() -> None:
     p.add_argument("--naive-samples", type=int, default=256)
     p.add_argument("--out", type=Path, default=None)
     p.add_argument("--store", type=Path, default=None, help="measure this store instead (loader_store.py)")
-    p.add_argument("--batches", type=int, default=2000, help="--store: batches timed per two-level run")
+    p.add_argument("--batches", type=int, default=2000, help="--store: batches timed per two-level run (0: an epoch)")
+    p.add_argument("--pairs", type=int, default=1, help="--store: alternating pairs of 0 and 2 workers")
     p.add_argument("--plain-seconds", type=float, default=60.0, help="--store: seconds of the plain shuffle")
     p.add_argument("--group-shards", type=int, default=4)
     p.add_argument("--fraction", type=int, default=8, help="--store: sub-store of every k-th shard (1: none)")
@@ -201,7 +203,7 @@ def main() -> None:
 
         main_store(args.store, args.out or Path(__file__).parent / "results" / "loader_store.json", args.batches,
                    args.plain_seconds, args.group_shards, args.fraction,
-                   machine(numpy=np.__version__, torch=torch.__version__))
+                   machine(numpy=np.__version__, torch=torch.__version__), pairs=args.pairs)
         return
     args.out = args.out or Path(__file__).parent / "results" / "loader.json"
     if hasattr(os, "sched_setaffinity"):

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import statistics
 import subprocess
 import sys
 import time
@@ -58,8 +59,9 @@ def _pss_mb(pid: int) -> float | None:
 
 def run_one(store: str, sampler: str, workers: int, batches: int, seconds: float, group_shards: int,
             prefetch: int | None = None) -> dict:
-    """One configuration, in this process: returns its figures. `prefetch`: batches each worker may
-    have ready ahead (None: `wm_bench.data.worker_batches.PREFETCH_BATCHES`, the data module's)."""
+    """One configuration, in this process: returns its figures. `batches` 0: the whole epoch after
+    the warm-up. `prefetch`: batches each worker may have ready ahead (None:
+    `wm_bench.data.worker_batches.PREFETCH_BATCHES`, the data module's)."""
     import numpy as np
     import torch
     from torch.utils.data import DataLoader, RandomSampler
@@ -97,13 +99,15 @@ def run_one(store: str, sampler: str, workers: int, batches: int, seconds: float
     pids = _children(os.getpid())
     n, k, t = 0, 0, time.perf_counter()
     rss_track = []
+    batches = batches or 2**62
+    every = max(1, min(batches, len(loader)) // 8)  # len() of the two-level sampler deals the epoch's shards: once
     while k < batches and time.perf_counter() - t < seconds:
         try:
             n += next(it).batch_size
         except StopIteration:  # a small store's epoch ran out
             break
         k += 1
-        if k % max(1, batches // 8) == 0:
+        if k % every == 0:
             rss_track.append(round(sum(_hwm_mb(p) or 0 for p in [os.getpid(), *pids]), 1))
     dt = time.perf_counter() - t
     peak = {"main_mb": round(_hwm_mb(os.getpid()) or 0, 1),
@@ -150,17 +154,22 @@ def _child(store: Path, sampler: str, workers: int, batches: int, seconds: float
 
 
 def main_store(store: Path, out: Path, batches: int, plain_seconds: float, group: int, fraction: int,
-               machine: dict) -> dict:
-    """Every configuration on `store` (module doc); writes and returns the JSON."""
+               machine: dict, pairs: int = 1) -> dict:
+    """Every configuration on `store` (module doc); writes and returns the JSON. The two-level
+    loader with 0 and with 2 workers runs in `pairs` alternating pairs (2, 0 / 0, 2 / ...), since this
+    machine's speed drifts by a third from minute to minute; `batches` 0 times whole epochs, so that
+    both see the same samples but for the 20 warm-up batches (one stream's or two streams' first:
+    their orders differ, and so does the cost of a partial run)."""
     store = store.resolve()
     index_dir = store / "index"
-    built = None
     if index_dir.exists():
         shutil.rmtree(index_dir)  # time the first build too
     first = _child(store, "two_level", 0, batches, 1e9, group)
-    built = first["index_s"]
-    runs = [first, _child(store, "two_level", 0, batches, 1e9, group), _child(store, "two_level", 2, batches, 1e9, group),
-            _child(store, "plain", 0, 10**6, plain_seconds, group)]
+    zero, two = [], []
+    for p in range(max(1, pairs)):
+        for w in ((2, 0) if p % 2 == 0 else (0, 2)):
+            (two if w else zero).append(_child(store, "two_level", w, batches, 1e9, group))
+    plain = _child(store, "plain", 0, 10**6, plain_seconds, group)
     small = None
     if fraction > 1:
         sub = substore(store, store.parent / f".{store.name}_every{fraction}", fraction)
@@ -169,23 +178,26 @@ def main_store(store: Path, out: Path, batches: int, plain_seconds: float, group
             small = _child(sub, "two_level", 0, batches, 1e9, group)
         finally:
             shutil.rmtree(sub)
-    two0, two0b, two2, plain = runs
+    rate0 = [r["samples_per_s"] for r in zero]
+    rate2 = [r["samples_per_s"] for r in two]
     result = {
-        "store": str(store), "samples": two0["samples"], "scenarios": two0["scenarios"], "shards": two0["shards"],
-        "index_build_s": built, "index_read_s": two0b["index_s"],
-        "two_level_0_workers_samples_per_s": [two0["samples_per_s"], two0b["samples_per_s"]],
-        "two_level_2_workers_samples_per_s": two2["samples_per_s"],
-        "workers_2_over_0": round(two2["samples_per_s"] / max(two0["samples_per_s"], two0b["samples_per_s"]), 2),
+        "store": str(store), "samples": first["samples"], "scenarios": first["scenarios"], "shards": first["shards"],
+        "index_build_s": first["index_s"], "index_read_s": zero[0]["index_s"],
+        "two_level_0_workers_samples_per_s": rate0, "two_level_2_workers_samples_per_s": rate2,
+        "two_level_0_workers_while_index_was_built_samples_per_s": first["samples_per_s"],
+        "workers_2_over_0": round(statistics.median(rate2) / statistics.median(rate0), 3),
+        "workers_2_over_0_per_pair": [round(b / a, 3) for a, b in zip(rate0, rate2)],
         "plain_shuffle_samples_per_s": plain["samples_per_s"],
-        "peak_memory_mb": {"two_level_0_workers": two0b["peak_memory"]["total_mb"],
-                           "two_level_2_workers": two2["peak_memory"]["total_mb"],
-                           "two_level_2_workers_pss_at_end": two2["peak_memory"]["pss_at_end_total_mb"],
+        "peak_memory_mb": {"two_level_0_workers": max(r["peak_memory"]["total_mb"] for r in zero),
+                           "two_level_2_workers": max(r["peak_memory"]["total_mb"] for r in two),
+                           "two_level_2_workers_pss_at_end": max(r["peak_memory"]["pss_at_end_total_mb"] for r in two),
                            "plain_0_workers": plain["peak_memory"]["total_mb"],
                            f"two_level_0_workers_on_1/{fraction}_of_the_shards": small and small["peak_memory"]["total_mb"]},
         "targets": {"samples_per_s_0_workers": 5000, "workers_2_over_0": 1.6, "index_s": 10, "peak_memory_mb": 1024},
         "config": {"batch_size": BATCH, "radius_m": RADIUS, "max_neighbors": MAX_NEIGHBORS, "max_lanes": MAX_LANES,
-                   "group_shards": group, "batches_timed": batches, "plain_seconds": plain_seconds},
-        "runs": runs + ([small] if small else []), "machine": machine,
+                   "group_shards": group, "batches_timed": batches or "whole epoch", "pairs": max(1, pairs),
+                   "plain_seconds": plain_seconds},
+        "runs": [first, *zero, *two, plain] + ([small] if small else []), "machine": machine,
     }
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1) + "\n")

@@ -88,7 +88,7 @@ class ScenarioDataModule(pl.LightningDataModule):
 
     @property
     def store(self) -> ScenarioStore:
-        if self._store is None:  # under two_level a shard is extracted whole when first asked: one decoded at a time
+        if self._store is None:  # under two_level one shard is extracted at a time (shard_cache): one decoded
             shards = 1 if self.sampler == "two_level" else GROUPED_MAX_SHARDS
             self._store = ScenarioStore(self.root, cache_shards=shards)
         return self._store

@@ -31,6 +31,7 @@ from wm_bench.data.sample_index import index_key, index_path, load_index, save_i
 from wm_bench.data.samples import (LANE_FEATURES, SampleConfig, extract_agents, extract_scene, history_mask,
                                   sample_rows, windows)
 from wm_bench.data.scenario import Scenario
+from wm_bench.data.shard_cache import ShardCache
 from wm_bench.errors import DataError, ValidationError
 
 
@@ -89,35 +90,6 @@ def _check_index(i: int, n: int) -> int:
     return i + n if i < 0 else i
 
 
-class _ShardLRU:
-    """Extracted scenarios bucketed by shard, at most `shards` buckets (least recently used out).
-
-    The first scenario asked of a shard extracts every scenario of that shard with samples
-    (`members`), so the store needs the shard decoded only then. Under the two-level shuffle
-    (`wm_bench.data.shuffle`) a stream mixes `group_shards` shards at a time and never returns to
-    one it has left, so `group_shards + 1` buckets extract each scenario once per epoch and bound
-    memory by shards, not by the store's size.
-    """
-
-    def __init__(self, shards: int, shard_of: np.ndarray, members: dict[int, np.ndarray]) -> None:
-        self.size, self.shard_of, self.members = max(1, shards), shard_of, members
-        self.buckets: OrderedDict[int, dict[Any, Any]] = OrderedDict()
-
-    def get_or(self, key: int, make: Any) -> Any:
-        """The value of scenario `key`; make(si) extracts scenario si."""
-        shard = int(self.shard_of[key])
-        bucket = self.buckets.get(shard)
-        if bucket is None:
-            while len(self.buckets) >= self.size:
-                self.buckets.popitem(last=False)
-            bucket = self.buckets[shard] = {int(si): make(int(si)) for si in self.members.get(shard, ())}
-        else:
-            self.buckets.move_to_end(shard)
-        if key not in bucket:  # a scenario without samples (never asked by a sampler)
-            bucket[key] = make(key)
-        return bucket[key]
-
-
 def scenario_shards(source: ScenarioSource, scenario_ids: Sequence[str]) -> np.ndarray:
     """[S] int32 shard code of each scenario (codes in order of first appearance); a source without
     shards (`MemorySource`) counts each scenario as a shard of its own."""
@@ -143,7 +115,7 @@ class _ScenarioDataset(Dataset):
         self.obs_len, self.fut_len = obs_len, fut_len
         self._from_data = (obs_len is None, fut_len is None)
         self.cache_size, self.cache_shards = cache_size, cache_shards
-        self._cache: _LRU | _ShardLRU | None = None  # built on first use, once the samples are known
+        self._cache: _LRU | ShardCache | None = None  # built on first use, once the samples are known
         self._pieces: dict[str, LanePieces] = {}
         self.index_file: Path | None = None
 
@@ -153,10 +125,7 @@ class _ScenarioDataset(Dataset):
             if self.cache_shards is None:
                 self._cache = _LRU(self.cache_size)
             else:
-                used = np.unique(self.sample_scenario)
-                shard = self.scenario_shard[used]
-                self._cache = _ShardLRU(self.cache_shards, self.scenario_shard,
-                                        {int(k): used[shard == k] for k in np.unique(shard)})
+                self._cache = ShardCache.of_samples(self.cache_shards, self.scenario_shard, self.sample_scenario)
         return self._cache.get_or(si, self._extract)
 
     @property
