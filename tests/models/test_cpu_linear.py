@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
 
 import wm_bench.models.cpu_linear as cl
+from wm_bench.errors import ValidationError
 from wm_bench.models.cpu_linear import MIN_WORK, Dense, linear, onednn_applies, row_bucket
 
 needs_onednn = pytest.mark.skipif(cl._OP is None, reason="this torch build has no oneDNN linear")
@@ -104,9 +106,17 @@ def test_enabled_where_it_applies(spy):
     assert spy == [(832, 128)]  # the module's forward took oneDNN
 
 
-def test_the_environment_switch():
-    assert cl.enabled_by({}) and cl.enabled_by({"WM_BENCH_ONEDNN_LINEAR": "1"})
-    assert not cl.enabled_by({"WM_BENCH_ONEDNN_LINEAR": "0"}) and not cl.enabled_by({"WM_BENCH_ONEDNN_LINEAR": " 0 "})
+def test_the_environment_switch_and_the_default_by_cpu():
+    for cpu in ("AVX2", "AVX512", "DEFAULT"):
+        assert cl.enabled_by({"WM_BENCH_ONEDNN_LINEAR": "1"}, cpu)
+        assert not cl.enabled_by({"WM_BENCH_ONEDNN_LINEAR": "0"}, cpu)
+        assert not cl.enabled_by({"WM_BENCH_ONEDNN_LINEAR": " 0 "}, cpu)
+    # by default only with AVX-512, where oneDNN's kernel beat MKL; on AVX2 it lost (module doc)
+    assert cl.enabled_by({}, "AVX512") and cl.enabled_by({"WM_BENCH_ONEDNN_LINEAR": "auto"}, "AVX512")
+    assert not cl.enabled_by({}, "AVX2") and not cl.enabled_by({"WM_BENCH_ONEDNN_LINEAR": "Auto"}, "AVX2")
+    assert not cl.enabled_by({}, "DEFAULT") and not cl.enabled_by({}, "VSX")
+    with pytest.raises(ValidationError, match=r"environment: WM_BENCH_ONEDNN_LINEAR='yes' \(expected 0 "):
+        cl.enabled_by({"WM_BENCH_ONEDNN_LINEAR": "yes"}, "AVX512")
 
 
 def test_disabled_routing_stays_on_torch(spy, monkeypatch):
@@ -131,3 +141,23 @@ def test_dense_loads_a_linear_state_dict_and_computes_the_same(spy):
         torch.testing.assert_close(dense(x), ref(x), rtol=1e-5, atol=1e-4)
     assert isinstance(dense, torch.nn.Linear)  # init rules written for nn.Linear still apply
     assert len(spy) == (1 if cl._OP is not None else 0)  # the comparison ran oneDNN against MKL
+
+
+@needs_onednn
+@pytest.mark.parametrize("name", ["lanegcn", "hivt64", "dsp_2m"])
+def test_a_model_predicts_the_same_routed_or_not(spy, monkeypatch, name):
+    """The models' products reach oneDNN when routed (on AVX2 hosts they are not by default, so
+    only this keeps the routed path tested there) and predict the same positions either way."""
+    from tests.models._scene_models import model_config
+    from wm_bench.models.profile import build_for_timing, scene_observation
+
+    torch.manual_seed(0)
+    model, _ = build_for_timing(model_config(name), ckpt=None)
+    obs = scene_observation(21, model.obs_len, model.fut_len, model.frame_dt, seed=0)
+    routed = model.predict(obs).trajectories
+    assert spy, "no product reached oneDNN"
+    monkeypatch.setattr(cl, "ENABLED", False)
+    calls = len(spy)
+    plain = model.predict(obs).trajectories
+    assert len(spy) == calls
+    np.testing.assert_allclose(routed, plain, rtol=0, atol=1e-3)

@@ -9,8 +9,14 @@ op inductor emits for CPU linears) 160: LaneGCN's stacked LaneConv product [800,
 about 20 us a call to set up, so small products stay on MKL: below `MIN_WORK` multiply-adds
 (rows x out x in) MKL was as fast or faster (64 x 128 x 128: 29 against 30 us; 128 x 128 x 128:
 52 against 42). Both are float32 with float32 accumulation; the sums are grouped differently, so
-results differ in the last bits (0 to 2e-4 on sums of 1,920 products of order-1 terms). On an AVX2
-host, where MKL runs at the core's peak, oneDNN should gain little; that was not measured.
+results differ in the last bits (0 to 2e-4 on sums of 1,920 products of order-1 terms).
+
+On an AVX2 host oneDNN loses: on an AMD EPYC of the Zen 3 family (AVX2, no AVX-512; 2026-12-25),
+MKL took 5.1 ms for the stacked product and oneDNN 5.1, MKL 0.32 ms for the 128-wide layer and
+oneDNN 0.35, and whole calls were slower routed (LaneGCN p50 93.1 against 85.0 ms, HiVT-64 40.2
+against 36.1, DSP 235 against 196; docs/models.md). So the routing is on by default only where
+torch's CPU capability is AVX-512 (`default_on`), the kernel that made oneDNN the faster one.
+An Intel AVX-512 host, where MKL runs its own AVX-512 code, was not measured.
 
 Two traps, both measured: a weight that is a strided view (a column block of a wider matrix) sends
 oneDNN down a reorder path that took 393 ms for a 128 x 128 block, so `linear` passes contiguous
@@ -20,9 +26,10 @@ every call. So the rows are padded with zeros up to one of eight sizes per octav
 at most 1/8 more rows): over 300 products of 600-1,000 random rows [R, 128] x [128, 1920] took 3.5 ms on average padded, 4.2 unpadded, 8.4 on MKL.
 
 Only where nothing needs a gradient and no autocast is on (the op has no autograd formula and
-would bypass autocast's casts): training keeps torch's ``F.linear``. ``WM_BENCH_ONEDNN_LINEAR=0``
-in the environment turns the routing off (`ENABLED`), to compare or where a build's oneDNN is slow;
-torch's own ``torch.backends.mkldnn.flags(enabled=False)`` does not (it governs torch's own uses).
+would bypass autocast's casts): training keeps torch's ``F.linear``. ``WM_BENCH_ONEDNN_LINEAR``
+in the environment overrides the default (`ENABLED`): ``0`` off, ``1`` on, ``auto`` (or unset) by
+the CPU, to compare or to try another host; torch's own ``torch.backends.mkldnn.flags(enabled=False)``
+does not (it governs torch's own uses).
 
 Shapes: R rows, K inputs, N outputs.
 """
@@ -36,6 +43,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from wm_bench.errors import ValidationError
+
 # Multiply-adds of one product from which oneDNN was the faster (module doc; 2**21).
 MIN_WORK = 1 << 21
 
@@ -47,13 +56,24 @@ def _find_op():
         return None
 
 
-def enabled_by(environ: Mapping[str, str]) -> bool:
-    """Whether the environment lets `linear` use oneDNN: anything but ``WM_BENCH_ONEDNN_LINEAR=0``."""
-    return environ.get("WM_BENCH_ONEDNN_LINEAR", "1").strip() != "0"
+def default_on(capability: str) -> bool:
+    """Whether the routing pays on a CPU of torch's `capability`
+    (``torch.backends.cpu.get_cpu_capability()``): only with AVX-512 (module doc)."""
+    return capability.upper().startswith("AVX512")
+
+
+def enabled_by(environ: Mapping[str, str], capability: str) -> bool:
+    """Whether `linear` uses oneDNN: ``WM_BENCH_ONEDNN_LINEAR`` 0 / 1, or ``auto`` or unset for
+    `default_on` of the CPU's `capability`."""
+    value = environ.get("WM_BENCH_ONEDNN_LINEAR", "auto").strip().lower()
+    if value not in ("0", "1", "auto"):
+        raise ValidationError(f"WM_BENCH_ONEDNN_LINEAR={value!r}", file="environment",
+                              expected="0 (torch's F.linear), 1 (oneDNN) or auto (oneDNN with AVX-512)")
+    return default_on(capability) if value == "auto" else value == "1"
 
 
 _OP = _find_op()
-ENABLED = _OP is not None and enabled_by(os.environ)
+ENABLED = _OP is not None and enabled_by(os.environ, torch.backends.cpu.get_cpu_capability())
 
 
 def onednn_applies(x: Tensor, weight: Tensor) -> bool:

@@ -41,7 +41,7 @@ Where this departs from the official code, on purpose:
   (`LaneConv`'s `keep`: its last layer runs on about a third of the crop's nodes): the actors'
   outputs are the same, the other nodes' M2M features are never formed;
 - at inference on the CPU the dense products run through `wm_bench.models.cpu_linear` (oneDNN's
-  float32 GEMM where it is the faster one; the same sums in another order).
+  float32 GEMM on AVX-512 hosts, where it is the faster one; the same sums in another order).
 
 A = actors, T = history steps, S = scenes, N = lane nodes, P = pairs, K = modes, F = future steps.
 """
