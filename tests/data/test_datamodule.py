@@ -10,7 +10,7 @@ import torch
 
 from wm_bench.data.batch import AgentBatch, SceneBatch
 from wm_bench.data.datamodule import ScenarioDataModule
-from wm_bench.data.worker_batches import PREFETCH_BATCHES
+from wm_bench.data.worker_batches import HELD_BATCHES, PREFETCH_BATCHES
 from wm_bench.data.store import StoreWriter
 from wm_bench.data.synthetic import synthetic_scenarios, toy_lane_graph
 
@@ -50,7 +50,7 @@ def test_workers_are_persistent_and_scene_centric_loader(root):
     assert loader.persistent_workers and loader.num_workers == 1  # not iterated: workers stay unstarted
     assert loader.prefetch_factor == PREFETCH_BATCHES == dm.prefetch_batches
     # each worker's ring holds what it may have ahead plus the batch in hand and the one being copied
-    assert loader.collate_fn.ring_size == PREFETCH_BATCHES + 2
+    assert loader.collate_fn.ring_size == PREFETCH_BATCHES + HELD_BATCHES
     few = ScenarioDataModule(root, batch_size=4, num_workers=1, test_split=None, prefetch_batches=3)
     few.setup("fit")
     assert few.train_dataloader().prefetch_factor == 3

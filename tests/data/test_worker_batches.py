@@ -13,7 +13,8 @@ from wm_bench.data.batch import AgentBatch, collate_agents
 from wm_bench.data.dataset import AgentDataset, seed_worker
 from wm_bench.data.shuffle import ResumableLoader, TwoLevelBatchSampler
 from wm_bench.data.store import ScenarioStore
-from wm_bench.data.worker_batches import BatchLoader, PackingCollate, _Ring, _RingAllocator, pack, unpack
+from wm_bench.data.worker_batches import (
+    FILLED, HELD_BATCHES, RELEASED, BatchLoader, PackingCollate, _Ring, _RingAllocator, pack, unpack)
 
 
 def _equal(a, b) -> None:
@@ -33,22 +34,27 @@ def store(tmp_path_factory):
     return root
 
 
-def test_pack_and_unpack_give_back_the_batch_as_its_own_tensors(store):
+def test_pack_and_unpack_give_back_the_batch_as_views_of_the_slot(store):
     ds = AgentDataset(ScenarioStore(store), "train")
     batch = collate_agents(ds.__getitems__(list(range(12))))
     ring = _Ring(2)
     packed = pack(batch, ring)
-    assert packed.buffer is not None and packed.buffer.is_shared()
+    assert packed.buffer is not None and packed.buffer.is_shared() and packed.states is ring.states
     back = unpack(packed, packed.buffer)
     _equal(back, batch)
     assert isinstance(back, AgentBatch) and back.batch_size == 12
-    # the copy owns its memory: the worker refilling the slot does not touch it
-    packed.buffer.zero_()
-    _equal(back, batch)
+    assert back.lanes.untyped_storage().data_ptr() == packed.buffer.data_ptr()  # nothing copied
     again = pack(batch, ring)
-    assert again.slot == 1 and again.buffer is not None  # second slot, first use
-    third = pack(batch, ring)
-    assert third.slot == 0 and third.buffer is None  # a slot the main process already holds
+    assert again.slot == 1 and again.buffer is not None and again.serial == 2  # second slot, first use
+    held = pack(batch, ring)  # slot 0, whose batch was not released: a new buffer, the old one untouched
+    assert held.slot == 0 and held.buffer is not None and held.buffer.data_ptr() != packed.buffer.data_ptr()
+    _equal(back, batch)
+    ring.states[RELEASED, 0] = held.serial  # the main process let go of it
+    ring.states[RELEASED, 1] = again.serial
+    pack(batch, ring)
+    reused = pack(batch, ring)
+    assert reused.slot == 0 and reused.buffer is None and reused.states is None  # named, not sent
+    assert ring.states[FILLED].tolist() == [5, 4]
 
 
 def test_a_collate_that_takes_alloc_writes_the_batch_into_the_ring_and_pack_copies_nothing(store):
@@ -59,6 +65,7 @@ def test_a_collate_that_takes_alloc_writes_the_batch_into_the_ring_and_pack_copi
     stale = pack(want, ring)  # slot 0 now holds this batch's bytes; slot 1 is fresh
     stale.buffer.fill_(7)  # a reused slot holds anything: the padding must be written, not assumed
     pack(want, ring)
+    ring.states[RELEASED] = ring.states[FILLED]  # both batches released
     alloc = _RingAllocator(ring, collate_agents)
     batch = collate_agents(items, alloc=alloc)
     assert alloc.placed.slot == 0 and not alloc.placed.fresh
@@ -135,11 +142,34 @@ def test_workers_give_the_batches_the_main_process_gives(store, workers):
         assert len(got) == len(alone) > 3 * (1 + 2) * workers
         for a, b in zip(alone, got):
             _equal(a, b)
-            assert not b.history.is_shared()
-    # batches held by the caller are never overwritten by later ones
+            assert b.history.is_shared()  # views of a worker's buffer
+    # batches held by the caller are never overwritten by later ones: their slots get new buffers
+    before = through.new_buffers
     held = list(through)
     for a, b in zip(alone, held):
         _equal(a, b)
+    assert through.new_buffers - before >= len(held) - (1 + HELD_BATCHES) * workers
+
+
+@pytest.mark.parametrize("hold", [1, 3])
+def test_a_loop_holding_a_few_batches_reuses_every_buffer(store, hold):
+    """A loop holds the batch before the one it asks for (Lightning's fetcher one more): released
+    slots are written again, so no new buffer comes across after each slot's first."""
+    ds = AgentDataset(ScenarioStore(store, cache_shards=3), "train", cache_shards=3)
+    sampler = TwoLevelBatchSampler(ds.sample_shard, 3, seed=4, group_shards=2, streams=2)
+    through = ResumableLoader(ds, batch_sampler=sampler, collate_fn=collate_agents, num_workers=2,
+                              persistent_workers=True, worker_init_fn=seed_worker, prefetch_factor=1)
+    alone = [collate_agents(ds.__getitems__(b)) for b in sampler]
+    slots = 2 * (1 + HELD_BATCHES)
+    for epoch in range(3):
+        recent = []
+        for a, b in zip(alone, through, strict=True):
+            recent = [*recent, (a, b)][-hold:]
+            for want, got in recent:  # still whole while held
+                _equal(want, got)
+    assert len(alone) * 3 > 4 * slots
+    # a slot's buffer is replaced only when a batch needs more room (a quarter more each time)
+    assert through.new_buffers <= 2 * slots
 
 
 def test_pinned_loaders_and_plain_ones_are_left_to_torch(store):

@@ -6,14 +6,25 @@ this machine that made one worker deliver 2,540 samples/s where the main process
 5,800 (numpy arrays pickled through the worker's pipe were slower still: the pipe moves 64 KB at a
 time). Most of the cost is the fresh segments: creating them and faulting in their pages.
 
-So a worker copies all of a batch's CPU tensors into one buffer of a small ring of shared buffers
-that it keeps (`pack`), and the main process copies the batch out into an ordinary tensor as soon
-as it arrives (`unpack`, one copy of the region), before anything else can hold it. The ring is
-long enough for that: a DataLoader keeps at most `prefetch_factor` batches per worker dispatched
-beyond the one it is returning, dealing indices round-robin, so a worker's ring of
-`prefetch_factor + 2` buffers never overwrites a batch the main process has not copied yet. A
-buffer crosses (as a file descriptor) only the first time its slot is used; later batches name
-the slot, and the main process keeps the buffers it was sent.
+So a worker writes all of a batch's CPU tensors into one buffer of a small ring of shared buffers
+that it keeps (`pack`), and the main process hands the batch out as views of that buffer
+(`unpack`). A buffer crosses (as a file descriptor) only the first time its slot is used; later
+batches name the slot, and the main process keeps the buffers it was sent.
+
+A worker writes a slot again only once the main process has released the batch it held. Each
+ring has two shared counters a slot, each with one writer: the worker's `filled` (the serial of
+the batch it last wrote there) and the main process's `released` (the serial of the last batch of
+that slot that nothing holds any more: no tensor views its buffer, by the storage's use count,
+checked whenever the caller asks for a batch). A slot still held when its turn comes gets a new
+buffer, and the held one lives on with the batch that has it. The ring is long enough for a
+caller that holds a few batches: a DataLoader keeps at most `prefetch_factor` batches per worker
+dispatched beyond the one it is returning, so with `prefetch_factor + 4` buffers a slot's batch
+was handed out 4 batches of that worker before its turn comes again (a loop holds the batch before
+the one it asks for; Lightning's fetcher holds one more). The main process used to copy each
+batch out instead (2.6-3.6 MB: 0.4-0.6 ms of its 1.0-1.3 ms a batch with 2 workers on the full
+Alignment store, on the cores the workers need). So the batches are in shared memory
+(`is_shared()`): one sent on to another process must be cloned first, since this process's use
+count cannot see that process's hold on it.
 
 A collate function that takes an `alloc` keyword (`wm_bench.data.batch.Allocator`, as
 `collate_agents` does) is handed one that lays its tensors out in the ring's next buffer, so the
@@ -40,7 +51,8 @@ from torch.utils.data.dataloader import _MultiProcessingDataLoaderIter
 # A worker stops for a while whenever it decodes its stream's next shard; the DataLoader takes
 # batches from its workers in turn, so with torch's 2 the other worker soon idles too. On the full
 # Alignment store, 2 workers gave 1.01-1.17x the samples/s of 0 workers with 2 and 1.28-1.74x with
-# 16 (1.51x of the medians; docs/benchmarks.md); each worker keeps prefetch + 2 shared buffers.
+# 16 (1.51x of the medians; docs/benchmarks.md); each worker keeps prefetch + `HELD_BATCHES` shared
+# buffers.
 PREFETCH_BATCHES = 16
 
 _ALIGN = 64  # every tensor starts on a 64-byte boundary of the buffer (any dtype's view is aligned)
@@ -87,8 +99,10 @@ class Packed:
     structure: Any
     ring: str
     slot: int
+    serial: int
     nbytes: int
     buffer: torch.Tensor | None
+    states: torch.Tensor | None  # the ring's [2, slots] counters (module doc), with a new buffer
 
 
 _ATOMS = (str, int, float, bool, type(None))
@@ -144,12 +158,12 @@ def pack(batch: Any, ring: _Ring, placed: _Placed | None = None) -> Packed:
 
     if placed is not None:
         structure = _walk(batch, located)
-        return Packed(structure, ring.token, placed.slot, placed.nbytes, placed.buffer if placed.fresh else None)
+        return ring.packed(structure, placed.slot, placed.serial, placed.nbytes, placed.buffer, placed.fresh)
     structure = _walk(batch, place)
-    slot, buffer, fresh = ring.next(end)
+    slot, serial, buffer, fresh = ring.next(end)
     for t, where in slots:
         _view(buffer, where).copy_(t)
-    return Packed(structure, ring.token, slot, end, buffer if fresh else None)
+    return ring.packed(structure, slot, serial, end, buffer, fresh)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -157,6 +171,7 @@ class _Placed:
     """The ring slot a collate's tensors were allocated in."""
 
     slot: int
+    serial: int
     buffer: torch.Tensor
     fresh: bool
     nbytes: int
@@ -178,30 +193,43 @@ class _RingAllocator:
         for shape, dtype in specs:
             where.append(_Tensor(end, dtype, tuple(int(d) for d in shape)))
             end = where[-1].end
-        slot, buffer, fresh = self.ring.next(end)
-        self.placed = _Placed(slot, buffer, fresh, end, self.collate)
+        slot, serial, buffer, fresh = self.ring.next(end)
+        self.placed = _Placed(slot, serial, buffer, fresh, end, self.collate)
         return [_view(buffer, w) for w in where]
 
 
+FILLED, RELEASED = 0, 1  # rows of a ring's counters (module doc)
+
+
 class _Ring:
-    """A worker's shared buffers, used in turn; one is replaced by a quarter larger when a batch
-    needs more."""
+    """A worker's shared buffers, used in turn; one is replaced by a new one, a quarter larger, when
+    a batch needs more, and by a new one when the main process still holds its batch."""
 
     def __init__(self, size: int) -> None:
         self.buffers: list[torch.Tensor | None] = [None] * size
         self.count = 0
         self.token = uuid.uuid4().hex  # tells a restarted worker's ring from its predecessor's
+        self.states = torch.zeros(2, size, dtype=torch.int64).share_memory_()
 
-    def next(self, nbytes: int) -> tuple[int, torch.Tensor, bool]:
-        """(slot, its buffer, whether the main process has not seen this buffer yet)."""
+    def next(self, nbytes: int) -> tuple[int, int, torch.Tensor, bool]:
+        """(slot, the batch's serial, the slot's buffer, whether the main process has not seen this
+        buffer yet)."""
         k = self.count % len(self.buffers)
         self.count += 1
         buf, fresh = self.buffers[k], False
-        if buf is None or buf.numel() < nbytes:
+        # A stale read of `released` only makes a held slot look held: it gets a new buffer, safely.
+        held = buf is not None and int(self.states[RELEASED, k]) != int(self.states[FILLED, k])
+        if buf is None or held or buf.numel() < nbytes:
             size = max(nbytes + nbytes // 4, 1)
             buf = self.buffers[k] = torch.empty(0, dtype=torch.uint8).set_(torch.UntypedStorage._new_shared(size))
             fresh = True
-        return k, buf, fresh
+        self.states[FILLED, k] = self.count  # serials start at 1: a slot never filled reads 0
+        return k, self.count, buf, fresh
+
+    def packed(self, structure: Any, slot: int, serial: int, nbytes: int, buffer: torch.Tensor, fresh: bool) -> Packed:
+        """What crosses to the main process: the buffer and the counters only with a new buffer."""
+        return Packed(structure, self.token, slot, serial, nbytes, buffer if fresh else None,
+                      self.states if fresh else None)
 
 
 def _view(buffer: torch.Tensor, where: _Tensor) -> torch.Tensor:
@@ -229,10 +257,21 @@ def _rebuild(obj: Any, tensor: Callable[[_Tensor], torch.Tensor]) -> Any:
 
 
 def unpack(packed: Packed, buffer: torch.Tensor) -> Any:
-    """The batch `pack` was given, copied out of its shared buffer (which the worker will reuse):
-    one copy of the whole region, the tensors views of that copy."""
-    copy = buffer[: packed.nbytes].clone()
-    return _rebuild(packed.structure, lambda w: _view(copy, w))
+    """The batch `pack` was given, its tensors views of `buffer` (the slot's, uint8): nothing copied."""
+    return _rebuild(packed.structure, lambda w: _view(buffer, w))
+
+
+_use_count = getattr(torch._C, "_storage_Use_Count", None)  # private; without it batches are copied out
+
+
+@dataclasses.dataclass(frozen=True)
+class _Lent:
+    """A batch handed out as views of `storage`, slot `slot` of the ring whose counters are `states`."""
+
+    storage: torch.UntypedStorage
+    states: torch.Tensor
+    slot: int
+    serial: int
 
 
 def _takes_alloc(collate: Any) -> bool:
@@ -267,44 +306,78 @@ class PackingCollate:
         return {"collate": self.collate, "ring_size": self.ring_size, "_ring": None, "_into": self._into}
 
 
+# Slots beyond `prefetch_factor` in a worker's ring: batches the caller may hold (module doc).
+HELD_BATCHES = 4
+
+
 class BatchLoader(DataLoader):
     """A DataLoader whose workers send batches through reused shared buffers (module doc)."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._packing = self.num_workers > 0 and not self.pin_memory and not isinstance(self.collate_fn, PackingCollate)
+        ring = int(self.prefetch_factor or 0) + HELD_BATCHES
         if self._packing:
-            self.collate_fn = PackingCollate(self.collate_fn, ring=int(self.prefetch_factor) + 2)
-        # The workers' ring buffers by (ring, slot); rings of workers that were replaced age out.
-        self._buffers: OrderedDict[tuple[str, int], torch.Tensor] = OrderedDict()
-        self._keep = 2 * (int(self.prefetch_factor or 0) + 2) * max(self.num_workers, 1)
+            self.collate_fn = PackingCollate(self.collate_fn, ring=ring)
+        # The workers' ring buffers by (ring, slot) and counters by ring; rings of workers that
+        # were replaced age out (a batch handed out keeps its own buffer and counters in `_lent`).
+        self._buffers: OrderedDict[tuple[str, int], torch.UntypedStorage] = OrderedDict()
+        self._states: OrderedDict[str, torch.Tensor] = OrderedDict()
+        self._keep = 2 * ring * max(self.num_workers, 1)
+        self._lent: list[_Lent] = []
+        self.new_buffers = 0  # shared buffers received: one a slot, unless the caller held batches
 
     def _get_iterator(self) -> Any:
         return _ReceivingIter(self) if self._packing else super()._get_iterator()
 
-    def _receive(self, packed: Packed) -> None:
-        """Keep the buffer a batch brings, as it arrives: also for batches torch then drops."""
+    def _receive(self, packed: Packed) -> Any:
+        """The batch, as views of its slot's buffer, as it arrives: also for batches torch then
+        drops (a buffer or counters it brings are kept, and a dropped batch is soon released)."""
+        key = (packed.ring, packed.slot)
         if packed.buffer is not None:
-            self._buffers[(packed.ring, packed.slot)] = packed.buffer
+            self.new_buffers += 1
+            self._buffers[key] = packed.buffer.untyped_storage()
+            self._states[packed.ring] = packed.states
             while len(self._buffers) > self._keep:
                 self._buffers.popitem(last=False)
+            while len(self._states) > self._keep:
+                self._states.popitem(last=False)
+        self._buffers.move_to_end(key)
+        storage, states = self._buffers[key], self._states[packed.ring]
+        view = torch.empty(0, dtype=torch.uint8).set_(storage, 0, (packed.nbytes,))
+        if _use_count is None:  # no way to tell when the caller lets go: copy out, release at once
+            batch = unpack(packed, view.clone())
+            states[RELEASED, packed.slot] = packed.serial
+            return batch
+        self._lent.append(_Lent(storage, states, packed.slot, packed.serial))
+        return unpack(packed, view)
+
+    def _release(self) -> None:
+        """Tell the workers which lent batches nothing holds any more: a storage only `_lent` and
+        `_buffers` reference (one Python object, one count) has no tensor viewing it."""
+        held = []
+        for lent in self._lent:
+            if _use_count(lent.storage._cdata) == 1:
+                lent.states[RELEASED, lent.slot] = lent.serial
+            else:
+                held.append(lent)
+        self._lent = held
 
     def __iter__(self) -> Iterator[Any]:
         for batch in super().__iter__():
-            if isinstance(batch, Packed):
-                key = (batch.ring, batch.slot)
-                self._buffers.move_to_end(key)
-                batch = unpack(batch, self._buffers[key])
+            if self._packing:
+                self._release()
             yield batch
 
 
 class _ReceivingIter(_MultiProcessingDataLoaderIter):
-    """torch's multi-process iterator, showing the loader every batch when it arrives. A persistent
-    worker's batches still in flight when a new epoch's iterator starts (a loop stopped early:
-    Lightning's sanity check, `limit_*_batches`) are fetched and dropped inside torch's `_reset`;
-    the first batch of a slot brings its buffer, and later batches of that slot only name it, so
-    the buffer must be kept even from a dropped batch. `_get_data` is where every batch arrives
-    (torch internals, checked by tests/data/test_worker_batches.py)."""
+    """torch's multi-process iterator, with each batch unpacked by the loader as it arrives. A
+    persistent worker's batches still in flight when a new epoch's iterator starts (a loop stopped
+    early: Lightning's sanity check, `limit_*_batches`) are fetched and dropped inside torch's
+    `_reset`; the first batch of a slot brings its buffer, and later batches of that slot only name
+    it, so the buffer must be kept even from a dropped batch, and the dropped batch released.
+    `_get_data` is where every batch arrives (torch internals, checked by
+    tests/data/test_worker_batches.py)."""
 
     def __init__(self, loader: BatchLoader) -> None:
         self._receiving = loader
@@ -313,5 +386,5 @@ class _ReceivingIter(_MultiProcessingDataLoaderIter):
     def _get_data(self) -> Any:
         idx, data = super()._get_data()
         if isinstance(data, Packed):
-            self._receiving._receive(data)
+            data = self._receiving._receive(data)
         return idx, data
