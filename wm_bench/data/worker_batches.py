@@ -43,6 +43,7 @@ from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from typing import Any
 
+import numpy as np
 import torch
 from torch.utils.data import DataLoader, get_worker_info
 from torch.utils.data.dataloader import _MultiProcessingDataLoaderIter
@@ -210,6 +211,7 @@ class _Ring:
         self.count = 0
         self.token = uuid.uuid4().hex  # tells a restarted worker's ring from its predecessor's
         self.states = torch.zeros(2, size, dtype=torch.int64).share_memory_()
+        self._counts = self.states.numpy()  # the same memory: a numpy scalar access is ~50x cheaper
 
     def next(self, nbytes: int) -> tuple[int, int, torch.Tensor, bool]:
         """(slot, the batch's serial, the slot's buffer, whether the main process has not seen this
@@ -218,12 +220,12 @@ class _Ring:
         self.count += 1
         buf, fresh = self.buffers[k], False
         # A stale read of `released` only makes a held slot look held: it gets a new buffer, safely.
-        held = buf is not None and int(self.states[RELEASED, k]) != int(self.states[FILLED, k])
+        held = buf is not None and self._counts[RELEASED, k] != self._counts[FILLED, k]
         if buf is None or held or buf.numel() < nbytes:
             size = max(nbytes + nbytes // 4, 1)
             buf = self.buffers[k] = torch.empty(0, dtype=torch.uint8).set_(torch.UntypedStorage._new_shared(size))
             fresh = True
-        self.states[FILLED, k] = self.count  # serials start at 1: a slot never filled reads 0
+        self._counts[FILLED, k] = self.count  # serials start at 1: a slot never filled reads 0
         return k, self.count, buf, fresh
 
     def packed(self, structure: Any, slot: int, serial: int, nbytes: int, buffer: torch.Tensor, fresh: bool) -> Packed:
@@ -256,9 +258,27 @@ def _rebuild(obj: Any, tensor: Callable[[_Tensor], torch.Tensor]) -> Any:
     return obj
 
 
+def _strides(shape: tuple[int, ...]) -> tuple[int, ...]:
+    out, n = [], 1
+    for d in reversed(shape):
+        out.append(n)
+        n *= max(d, 1)
+    return tuple(reversed(out))
+
+
 def unpack(packed: Packed, buffer: torch.Tensor) -> Any:
-    """The batch `pack` was given, its tensors views of `buffer` (the slot's, uint8): nothing copied."""
-    return _rebuild(packed.structure, lambda w: _view(buffer, w))
+    """The batch `pack` was given, its tensors views of `buffer` (the slot's, uint8): nothing copied.
+    One view of the region per dtype, then one `as_strided` a tensor (every offset is aligned, and
+    the region ends on `_ALIGN`): a third of the cost of slicing and viewing each."""
+    typed: dict[torch.dtype, torch.Tensor] = {}
+
+    def view(w: _Tensor) -> torch.Tensor:
+        t = typed.get(w.dtype)
+        if t is None:
+            t = typed[w.dtype] = buffer[: packed.nbytes].view(w.dtype)
+        return t.as_strided(w.shape, _strides(w.shape), w.offset // w.dtype.itemsize)
+
+    return _rebuild(packed.structure, view)
 
 
 _use_count = getattr(torch._C, "_storage_Use_Count", None)  # private; without it batches are copied out
@@ -269,7 +289,7 @@ class _Lent:
     """A batch handed out as views of `storage`, slot `slot` of the ring whose counters are `states`."""
 
     storage: torch.UntypedStorage
-    states: torch.Tensor
+    states: np.ndarray
     slot: int
     serial: int
 
@@ -322,7 +342,7 @@ class BatchLoader(DataLoader):
         # The workers' ring buffers by (ring, slot) and counters by ring; rings of workers that
         # were replaced age out (a batch handed out keeps its own buffer and counters in `_lent`).
         self._buffers: OrderedDict[tuple[str, int], torch.UntypedStorage] = OrderedDict()
-        self._states: OrderedDict[str, torch.Tensor] = OrderedDict()
+        self._states: OrderedDict[str, np.ndarray] = OrderedDict()  # numpy views of the shared counters
         self._keep = 2 * ring * max(self.num_workers, 1)
         self._lent: list[_Lent] = []
         self.new_buffers = 0  # shared buffers received: one a slot, unless the caller held batches
@@ -337,7 +357,7 @@ class BatchLoader(DataLoader):
         if packed.buffer is not None:
             self.new_buffers += 1
             self._buffers[key] = packed.buffer.untyped_storage()
-            self._states[packed.ring] = packed.states
+            self._states[packed.ring] = packed.states.numpy()
             while len(self._buffers) > self._keep:
                 self._buffers.popitem(last=False)
             while len(self._states) > self._keep:
