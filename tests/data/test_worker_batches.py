@@ -202,3 +202,22 @@ def test_a_loop_stopped_early_leaves_the_next_epochs_whole(store, workers):
         if alone is not None:
             for a, b in zip(alone, got):
                 _equal(a, b)
+
+
+def test_without_use_counts_batches_are_copied_out_and_released_at_once(store, monkeypatch):
+    """A torch without the storage use count: each batch is copied out of its slot, which is
+    released as it arrives, so nothing the caller holds is a view of a worker's buffer."""
+    import wm_bench.data.worker_batches as wb
+
+    monkeypatch.setattr(wb, "_use_count", None)
+    ds = AgentDataset(ScenarioStore(store, cache_shards=3), "train", cache_shards=3)
+    sampler = TwoLevelBatchSampler(ds.sample_shard, 3, seed=5, group_shards=2, streams=2)
+    through = ResumableLoader(ds, batch_sampler=sampler, collate_fn=collate_agents, num_workers=2,
+                              persistent_workers=True, worker_init_fn=seed_worker, prefetch_factor=1)
+    alone = [collate_agents(ds.__getitems__(b)) for b in sampler]
+    held = list(through)  # all held, yet every slot is reused
+    for a, b in zip(alone, held, strict=True):
+        _equal(a, b)
+        assert not b.history.is_shared()
+    assert len(held) > 2 * 2 * (1 + HELD_BATCHES)
+    assert through.new_buffers <= 2 * 2 * (1 + HELD_BATCHES)
